@@ -1,0 +1,2 @@
+//! The `ssil` command line.
+fn main() {}
