@@ -120,7 +120,7 @@ mod tests {
     fn both_forms_are_exact_on_a_rear_axle_arc() {
         for kappa in [1.0 / 20.0, -1.0 / 20.0, 1.0 / 7.5, -0.3, 1e-4] {
             for s in [0.5, 2.0, 9.0] {
-                let (tx, ty, yaw) = planar_yaw_rad(&arc_motion(kappa, s));
+                let (tx, ty, yaw) = planar_yaw_rad(&arc_motion(kappa, s), spatial::AxisConvention::Ssil);
                 for form in [CurvatureForm::MidHeading, CurvatureForm::EndHeading] {
                     let got = curvature_from_motion(tx, ty, yaw, form, 0.0).expect("defined");
                     assert_relative_eq!(got, kappa, max_relative = 1e-9);

@@ -209,14 +209,11 @@ impl Step {
 
 /// The planar steps `i-k → i` of a trajectory, in SSIL axes (`None` for `i < k`).
 pub(crate) fn steps(trajectory: &Trajectory, axes: AxisConvention, k: usize) -> Vec<Option<Step>> {
-    let to_ssil = axes.to_from_pose(AxisConvention::Ssil);
-    let from_ssil = to_ssil.inverse();
     let poses = trajectory.poses();
     (0..poses.len())
         .map(|i| {
             let j = i.checked_sub(k)?;
-            let prev_from_curr = to_ssil * poses[j].inverse() * poses[i] * from_ssil;
-            let (t_x_m, t_y_m, yaw_cw_rad) = planar_yaw_rad(&prev_from_curr);
+            let (t_x_m, t_y_m, yaw_cw_rad) = planar_yaw_rad(&(poses[j].inverse() * poses[i]), axes);
             Some(Step {
                 t_x_m,
                 t_y_m,

@@ -130,7 +130,8 @@ pub fn pid_labels(
         }
         _ => {}
     }
-    let to_ssil = axes.to_from_pose(AxisConvention::Ssil);
+    // A signed permutation: exact, unlike the same rotation as a quaternion.
+    let ssil_from_axes = axes.ssil_from_self();
     let poses = trajectory.poses();
     let ts = trajectory.timestamps();
     let n = poses.len();
@@ -150,7 +151,7 @@ pub fn pid_labels(
             }),
         };
         // Aim point in the sensor frame of i, then in SSIL axes (X right, Y forward).
-        let aim = aim_world.map(|p| to_ssil * poses[i].inverse_transform_point(&p.into()));
+        let aim = aim_world.map(|p| ssil_from_axes * poses[i].inverse_transform_point(&p.into()));
         let e = match aim {
             Some(a) if !stopped => a.x.atan2(a.y).to_degrees() / 90.0,
             _ => 0.0,

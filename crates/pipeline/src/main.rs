@@ -1,2 +1,56 @@
-//! The `ssil` command line.
-fn main() {}
+//! `ssil`: the command line of ssil-rs.
+//!
+//! Every subcommand has `--help`, exits with status 1 and a one-line cause on bad input (a file
+//! problem names the file, and the line where there is one), and logs with `RUST_LOG`.
+//! This crate is the only place that prints, installs a tracing subscriber or uses `anyhow`.
+
+mod fsio;
+mod label_cmd;
+mod labels_csv;
+mod pipeline_cmd;
+mod synthetic_drive;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Self-supervised imitation learning for end-to-end driving: pseudo steering labels from LiDAR.
+#[derive(Debug, Parser)]
+#[command(name = "ssil", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Pseudo steering labels (h2) from a pose file.
+    Label(label_cmd::LabelArgs),
+    /// Run the pipeline stages that exist on the embedded synthetic default.
+    Pipeline(pipeline_cmd::PipelineArgs),
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Label(args) => label_cmd::run(&args),
+        Command::Pipeline(args) => pipeline_cmd::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            #[allow(clippy::print_stderr)] // the binary's one place to report a failure
+            {
+                eprintln!("error: {e:#}");
+            }
+            ExitCode::FAILURE
+        }
+    }
+}

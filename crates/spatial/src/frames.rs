@@ -60,19 +60,19 @@ impl AxisConvention {
     }
 }
 
-/// The planar part of a relative motion expressed in SSIL axes: `(t_x_right_m, t_y_forward_m,
-/// yaw_cw_rad)`, where `yaw_cw_rad` is the clockwise (rightward) heading change
-/// `atan2(d_X, d_Y)` of the forward vector `d = R·[0, 1, 0]ᵀ`.
+/// The planar part of a relative motion `prev_from_curr` whose frames use `axes`, expressed in
+/// SSIL axes: `(t_x_right_m, t_y_forward_m, yaw_cw_rad)`, where `yaw_cw_rad` is the clockwise
+/// (rightward) heading change `atan2(d_X, d_Y)` of the forward vector `d = R·[0, 1, 0]ᵀ`.
 ///
-/// Only the X/Y components are used, so a pitch or roll of the mount or a road slope does not leak
-/// into the heading change (methods.md §0.3).
+/// The change of axes is applied with the signed permutation matrix, so it is exact: a straight
+/// motion in any convention gives a yaw of exactly 0. Only the X/Y components are used, so a pitch
+/// or roll of the mount or a road slope does not leak into the heading change (methods.md §0.3).
 #[must_use]
-pub fn planar_yaw_rad(prev_from_curr_ssil: &Pose) -> (f64, f64, f64) {
-    let r = prev_from_curr_ssil.rotation.to_rotation_matrix();
-    let d_x = r[(0, 1)];
-    let d_y = r[(1, 1)];
-    let t = prev_from_curr_ssil.translation.vector;
-    (t.x, t.y, d_x.atan2(d_y))
+pub fn planar_yaw_rad(prev_from_curr: &Pose, axes: AxisConvention) -> (f64, f64, f64) {
+    let p = axes.ssil_from_self().into_inner();
+    let r = p * prev_from_curr.rotation.to_rotation_matrix().into_inner() * p.transpose();
+    let t = p * prev_from_curr.translation.vector;
+    (t.x, t.y, r[(0, 1)].atan2(r[(1, 1)]))
 }
 
 #[cfg(test)]
@@ -141,11 +141,25 @@ mod tests {
         );
         for conv in ALL {
             let native = AxisConvention::Iso8855.convert_pose(conv, &iso);
-            let ssil = conv.convert_pose(AxisConvention::Ssil, &native);
-            let (tx, ty, yaw) = planar_yaw_rad(&ssil);
+            let (tx, ty, yaw) = planar_yaw_rad(&native, conv);
             assert_relative_eq!(tx, 0.0, epsilon = 1e-12);
             assert_relative_eq!(ty, 1.0, epsilon = 1e-12);
             assert_relative_eq!(yaw, 0.1, epsilon = 1e-12);
+        }
+    }
+
+    #[test]
+    fn straight_motion_has_exactly_zero_yaw_in_every_convention() {
+        for (conv, forward) in [
+            (AxisConvention::Ssil, Vector3::y()),
+            (AxisConvention::Iso8855, Vector3::x()),
+            (AxisConvention::KittiCamera, Vector3::z()),
+        ] {
+            let (tx, ty, yaw) = planar_yaw_rad(
+                &Pose::from_parts(Translation3::from(1.7 * forward), UnitQuaternion::identity()),
+                conv,
+            );
+            assert_eq!((tx, ty, yaw), (0.0, 1.7, 0.0));
         }
     }
 }

@@ -1,0 +1,255 @@
+//! `ssil label`: pseudo steering labels from a pose file.
+
+use std::path::{Path, PathBuf};
+
+use ackermann_geometry::{
+    AckermannConfig, AimPoint, CurvatureForm, Label, PidConfig, VehicleParams, WheelAngleModel,
+    ackermann_labels, pid_labels,
+};
+use anyhow::{Context as _, bail};
+use clap::{Args, ValueEnum};
+use spatial::{AxisConvention, Trajectory, text};
+
+use crate::fsio::{read_text, write_atomic};
+use crate::labels_csv;
+
+/// Pose file formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PoseFormat {
+    /// 12 numbers per line, row-major 3×4 `world_from_sensor` (KITTI `poses.txt`); times from `--times`.
+    Kitti,
+    /// `t tx ty tz qx qy qz qw` per line, `#` comments allowed.
+    Tum,
+}
+
+/// Axis conventions of the pose file's sensor (and world) frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Frame {
+    /// X right, Y forward, Z up.
+    Ssil,
+    /// ISO 8855 / ROS / KITTI velodyne: x forward, y left, z up.
+    Iso,
+    /// KITTI camera: x right, y down, z forward.
+    KittiCam,
+}
+
+impl From<Frame> for AxisConvention {
+    fn from(f: Frame) -> Self {
+        match f {
+            Frame::Ssil => Self::Ssil,
+            Frame::Iso => Self::Iso8855,
+            Frame::KittiCam => Self::KittiCamera,
+        }
+    }
+}
+
+/// Vehicle presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Vehicle {
+    /// Audi Q7 e-tron (A2D2): 2.994 m, ratio 15.8.
+    Q7,
+    /// Renault Zoe (nuScenes), manufacturer's wheelbase 2.588 m, ratio 15.2.
+    Zoe,
+    /// Renault Zoe as printed in the paper: 2.924 m, ratio 15.2.
+    ZoePaper,
+    /// Tesla Model 3 as in CARLA: 3.005 m, wheel angle output.
+    Model3,
+    /// Give --wheelbase-m and --steering-ratio.
+    Custom,
+}
+
+/// Labelling methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Method {
+    /// Ackermann geometry on the relative pose of frames i-k and i (SSIL's h2).
+    Ackermann,
+    /// TransFuser's lateral PID on the future trajectory (the paper's Table IV baseline).
+    Pid,
+}
+
+/// Curvature formulas.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Curvature {
+    /// Exact rear-axle curvature from the mid-step heading (default).
+    MidHeading,
+    /// `d_X / (t·d)` with the final heading (methods.md §0.2).
+    EndHeading,
+}
+
+/// Wheel-angle models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum WheelModel {
+    /// `atan(l_wb κ)`, rear-axle curvature (default).
+    Atan,
+    /// `asin(l_wb κ)`, the paper's form.
+    Asin,
+}
+
+/// Arguments of `ssil label`.
+#[derive(Debug, Args)]
+pub struct LabelArgs {
+    /// Pose file: `world_from_sensor` per frame.
+    #[arg(long)]
+    pub poses: PathBuf,
+    /// Format of the pose file.
+    #[arg(long, value_enum, default_value = "kitti")]
+    pub format: PoseFormat,
+    /// Times in seconds, one per pose (KITTI `times.txt`); enables timestamps and speeds.
+    #[arg(long)]
+    pub times: Option<PathBuf>,
+    /// Axis convention of the poses.
+    #[arg(long, value_enum)]
+    pub frame: Frame,
+    /// Vehicle preset.
+    #[arg(long, value_enum)]
+    pub vehicle: Vehicle,
+    /// Wheelbase in metres (custom vehicle only).
+    #[arg(long)]
+    pub wheelbase_m: Option<f64>,
+    /// Steering ratio (custom vehicle only).
+    #[arg(long)]
+    pub steering_ratio: Option<f64>,
+    /// Maximum front-wheel angle in degrees, for the PID baseline's scaling (default: the preset's, 35 for custom).
+    #[arg(long)]
+    pub max_wheel_angle_deg: Option<f64>,
+    /// Temporal interval k: frame i is labelled from poses i-k and i.
+    #[arg(long, default_value_t = 1)]
+    pub k: usize,
+    /// Labelling method.
+    #[arg(long, value_enum, default_value = "ackermann")]
+    pub method: Method,
+    /// Steps shorter than this (metres) give invalid "stationary" labels.
+    #[arg(long, default_value_t = 0.1)]
+    pub min_step_m: f64,
+    /// Lateral position of the pose reference right of the vehicle centreline, metres.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub sensor_offset_right_m: f64,
+    /// Curvature formula.
+    #[arg(long, value_enum, default_value = "mid-heading")]
+    pub curvature: Curvature,
+    /// Wheel-angle model.
+    #[arg(long, value_enum, default_value = "atan")]
+    pub wheel_model: WheelModel,
+    /// PID aim point: the first future pose farther than this, metres.
+    #[arg(long, default_value_t = 3.5)]
+    pub pid_aim_m: f64,
+    /// Output CSV.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Builds the vehicle from the preset and the custom flags.
+pub fn vehicle_params(args: &LabelArgs) -> anyhow::Result<VehicleParams> {
+    let mut v = match args.vehicle {
+        Vehicle::Custom => {
+            let (Some(wb), Some(ratio)) = (args.wheelbase_m, args.steering_ratio) else {
+                bail!("--vehicle custom needs --wheelbase-m and --steering-ratio");
+            };
+            VehicleParams::custom(wb, ratio, 35f64.to_radians()).map_err(anyhow::Error::msg)?
+        }
+        preset => {
+            if args.wheelbase_m.is_some() || args.steering_ratio.is_some() {
+                bail!("--wheelbase-m and --steering-ratio are for --vehicle custom; presets are fixed");
+            }
+            let name = preset
+                .to_possible_value()
+                .map(|p| p.get_name().to_owned())
+                .unwrap_or_default();
+            VehicleParams::preset(&name).with_context(|| format!("unknown preset {name}"))?
+        }
+    };
+    if let Some(deg) = args.max_wheel_angle_deg {
+        v.max_wheel_angle_rad = deg.to_radians();
+    }
+    v.validate().map_err(anyhow::Error::msg)?;
+    Ok(v)
+}
+
+/// Reads the trajectory of `--poses` (and `--times`), errors as `file:line: cause`.
+pub fn read_trajectory(poses: &Path, format: PoseFormat, times: Option<&Path>) -> anyhow::Result<Trajectory> {
+    let at = |path: &Path, e: text::ParseError| anyhow::anyhow!("{}:{}: {}", path.display(), e.line, e.cause);
+    match format {
+        PoseFormat::Tum => {
+            if times.is_some() {
+                bail!("--times is for KITTI pose files; a TUM file carries its own times");
+            }
+            text::parse_tum(&read_text(poses)?).map_err(|e| at(poses, e))
+        }
+        PoseFormat::Kitti => {
+            let world_from_sensor = text::parse_kitti_poses(&read_text(poses)?).map_err(|e| at(poses, e))?;
+            let stamps = match times {
+                Some(path) => {
+                    let ts = text::parse_times(&read_text(path)?).map_err(|e| at(path, e))?;
+                    if ts.len() != world_from_sensor.len() {
+                        bail!(
+                            "{}: {} times for {} poses in {}",
+                            path.display(),
+                            ts.len(),
+                            world_from_sensor.len(),
+                            poses.display()
+                        );
+                    }
+                    Some(ts)
+                }
+                None => None,
+            };
+            Trajectory::new(world_from_sensor, stamps)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", times.unwrap_or(poses).display()))
+        }
+    }
+}
+
+/// Computes labels for parsed arguments.
+pub fn labels_for(args: &LabelArgs, trajectory: &Trajectory) -> anyhow::Result<Vec<Label>> {
+    let vehicle = vehicle_params(args)?;
+    let axes = AxisConvention::from(args.frame);
+    let labels = match args.method {
+        Method::Ackermann => {
+            let cfg = AckermannConfig {
+                k: args.k,
+                min_step_m: args.min_step_m,
+                sensor_offset_right_m: args.sensor_offset_right_m,
+                curvature_form: match args.curvature {
+                    Curvature::MidHeading => CurvatureForm::MidHeading,
+                    Curvature::EndHeading => CurvatureForm::EndHeading,
+                },
+                wheel_model: match args.wheel_model {
+                    WheelModel::Atan => WheelAngleModel::RearAtan,
+                    WheelModel::Asin => WheelAngleModel::PaperAsin,
+                },
+                ..AckermannConfig::default()
+            };
+            ackermann_labels(trajectory, axes, &vehicle, &cfg)?
+        }
+        Method::Pid => {
+            let cfg = PidConfig {
+                aim: AimPoint::Distance {
+                    min_distance_m: args.pid_aim_m,
+                },
+                min_step_m: args.min_step_m,
+                ..PidConfig::default()
+            };
+            pid_labels(trajectory, axes, &vehicle, &cfg)?
+        }
+    };
+    Ok(labels)
+}
+
+/// Runs `ssil label`.
+pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
+    let trajectory = read_trajectory(&args.poses, args.format, args.times.as_deref())?;
+    let labels = labels_for(args, &trajectory)?;
+    write_atomic(&args.out, labels_csv::to_csv(&labels).as_bytes())?;
+    let valid = labels.iter().filter(|l| l.status.is_valid()).count();
+    tracing::info!(labels = labels.len(), valid, out = %args.out.display(), "labels written");
+    #[allow(clippy::print_stderr)] // a one-line summary for the user
+    {
+        eprintln!(
+            "wrote {} labels ({} valid) to {}",
+            labels.len(),
+            valid,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
