@@ -1,5 +1,6 @@
-//! The LiDAR scan type that every dataset adapter (`dataset-kitti`, `dataset-pcd`, ...) emits
-//! and that LiDAR odometry consumes.
+//! The types every dataset adapter emits: [`LidarScan`] (consumed by LiDAR odometry), the
+//! common driving [`Frame`] (camera, LiDAR, measured steering, instruction, ground truth), the
+//! high-level [`Instruction`] and the [`DrivingDataset`] trait.
 //!
 //! What it does: [`LidarScan`] holds one sweep's points in the **sensor frame** (metres, `f32`),
 //! the optional per-point columns (intensity, ring, time offset) and the axis convention of the
@@ -9,6 +10,8 @@
 //! What it does not do: no file or network IO, no format parsing, no frame conversion, no
 //! de-skewing or filtering. Every function takes and returns values.
 
+mod frame;
 mod scan;
 
+pub use frame::{BoxError, CameraImage, DrivingDataset, Frame, Instruction, SceneInfo};
 pub use scan::{Column, LidarScan, ScanError};
