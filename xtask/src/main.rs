@@ -8,6 +8,8 @@ use std::process::Command;
 
 use anyhow::{Context as _, bail};
 
+mod bench;
+
 const USAGE: &str = "\
 usage: cargo xtask <task>
 
@@ -15,6 +17,9 @@ tasks:
   pipeline [--seed N]   build `ssil` (release) and run the pipeline on the embedded synthetic
                         default; outputs under target/ssil-pipeline/
   realdata [DIR]        check the readers and labellers on real recordings (default ../shared/data)
+  bench odometry --peer kiss-icp [--data DIR] [--reps N]
+                        our LiDAR odometry against KISS-ICP (PyPI, venv under target/) on the
+                        same KITTI scans, 2 threads each: median time per scan, ratio, accuracy
   ci                    run what CI runs (.ci/run)
 ";
 
@@ -24,6 +29,7 @@ fn main() -> anyhow::Result<()> {
     match args.first().map(String::as_str) {
         Some("pipeline") => pipeline(&root, &args[1..]),
         Some("realdata") => realdata(&root, args.get(1).map(PathBuf::from)),
+        Some("bench") => bench::run_bench(&root, &args[1..]),
         Some("ci") => run(Command::new("bash").arg(root.join(".ci/run")).current_dir(&root)),
         Some("-h" | "--help") | None => {
             #[allow(clippy::print_stdout)]
@@ -43,11 +49,11 @@ fn workspace_root() -> PathBuf {
         .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
 }
 
-fn cargo() -> Command {
+pub(crate) fn cargo() -> Command {
     Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()))
 }
 
-fn run(cmd: &mut Command) -> anyhow::Result<()> {
+pub(crate) fn run(cmd: &mut Command) -> anyhow::Result<()> {
     let status = cmd.status().with_context(|| format!("cannot start {cmd:?}"))?;
     if !status.success() {
         bail!("{cmd:?} failed with {status}");
@@ -56,7 +62,7 @@ fn run(cmd: &mut Command) -> anyhow::Result<()> {
 }
 
 /// Builds `ssil` in release mode and returns its path.
-fn build_ssil(root: &Path) -> anyhow::Result<PathBuf> {
+pub(crate) fn build_ssil(root: &Path) -> anyhow::Result<PathBuf> {
     run(cargo().current_dir(root).args([
         "build",
         "--release",
@@ -153,7 +159,7 @@ fn check_kitti_labels(csv: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn say(msg: &str) {
+pub(crate) fn say(msg: &str) {
     #[allow(clippy::print_stderr)]
     {
         eprintln!("{msg}");

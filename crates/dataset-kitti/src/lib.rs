@@ -23,4 +23,4 @@ mod velodyne;
 pub use calib::{KittiCalib, parse_calib};
 pub use error::KittiError;
 pub use sequence::KittiSequence;
-pub use velodyne::{BYTES_PER_POINT, parse_velodyne_bin};
+pub use velodyne::{BYTES_PER_POINT, VERTICAL_OFFSET_DEG, correct_vertical_angle, parse_velodyne_bin};

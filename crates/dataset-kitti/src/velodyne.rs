@@ -34,9 +34,57 @@ pub fn parse_velodyne_bin(bytes: &[u8]) -> Result<LidarScan, KittiError> {
     Ok(LidarScan::new(None, points, AxisConvention::Iso8855)?.with_intensity(reflectance)?)
 }
 
+/// The vertical-angle error of KITTI's HDL-64 calibration, degrees: scans are rotated up by
+/// this about `p × z`, as KISS-ICP's KITTI loader does (methods.md §B.3).
+pub const VERTICAL_OFFSET_DEG: f64 = 0.205;
+
+/// Rotates every point by `offset_rad` about `p × ẑ` (raising it towards +z), correcting the
+/// vertical-angle bias of the KITTI velodyne calibration. Points on the z axis are unchanged.
+///
+/// # Errors
+/// Never for a finite scan; the `Result` is [`LidarScan::with_points_m`]'s.
+pub fn correct_vertical_angle(scan: LidarScan, offset_rad: f64) -> Result<LidarScan, KittiError> {
+    let (s, c) = offset_rad.sin_cos();
+    let points = scan
+        .points_m()
+        .iter()
+        .map(|p| {
+            let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let rho = x.hypot(y);
+            if rho < 1e-9 {
+                return *p;
+            }
+            // In the vertical plane through p: rotate (rho, z) by +offset.
+            let (rho2, z2) = (rho * c - z * s, rho * s + z * c);
+            let k = rho2 / rho;
+            #[allow(clippy::cast_possible_truncation)] // back to the scan's f32
+            [(x * k) as f32, (y * k) as f32, z2 as f32]
+        })
+        .collect();
+    Ok(scan.with_points_m(points)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vertical_correction_raises_points_by_the_offset() {
+        let scan = LidarScan::new(
+            None,
+            vec![[10.0, 0.0, 0.0], [0.0, -3.0, 4.0], [0.0, 0.0, 2.0]],
+            AxisConvention::Iso8855,
+        )
+        .expect("finite");
+        let out = correct_vertical_angle(scan, 0.01).expect("finite");
+        let p = out.points_m();
+        assert!((p[0][2] - (10.0 * 0.01f64.sin()) as f32).abs() < 1e-6);
+        assert!((p[0][0] - (10.0 * 0.01f64.cos()) as f32).abs() < 1e-5);
+        // Elevation of the second point grows by 0.01 rad, range unchanged.
+        let elev = |q: [f32; 3]| f64::from(q[2]).atan2(f64::from(q[0]).hypot(f64::from(q[1])));
+        assert!((elev(p[1]) - (4f64.atan2(3.0) + 0.01)).abs() < 1e-6);
+        assert_eq!(p[2], [0.0, 0.0, 2.0]);
+    }
 
     fn encode(points: &[[f32; 4]]) -> Vec<u8> {
         points

@@ -13,6 +13,8 @@ pub enum Column {
     Ring,
     /// [`LidarScan::time_offset_s`].
     TimeOffset,
+    /// The points themselves ([`LidarScan::with_points_m`]).
+    Points,
 }
 
 impl fmt::Display for Column {
@@ -21,6 +23,7 @@ impl fmt::Display for Column {
             Self::Intensity => "intensity",
             Self::Ring => "ring",
             Self::TimeOffset => "time offset",
+            Self::Points => "points",
         })
     }
 }
@@ -153,6 +156,22 @@ impl LidarScan {
         check_len(Column::TimeOffset, self.len(), time_offset_s.len())?;
         check_finite(Column::TimeOffset, &time_offset_s)?;
         self.time_offset_s = Some(time_offset_s);
+        Ok(self)
+    }
+
+    /// Replaces the points (e.g. after a correction of the sensor model), keeping every column.
+    ///
+    /// # Errors
+    /// A length other than [`LidarScan::len`], or a non-finite coordinate.
+    pub fn with_points_m(mut self, points_m: Vec<[f32; 3]>) -> Result<Self, ScanError> {
+        check_len(Column::Points, self.len(), points_m.len())?;
+        if let Some(index) = points_m.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            return Err(ScanError::NonFinitePoint {
+                index,
+                point: points_m[index],
+            });
+        }
+        self.points_m = points_m;
         Ok(self)
     }
 

@@ -7,6 +7,7 @@
 mod fsio;
 mod label_cmd;
 mod labels_csv;
+mod odometry_cmd;
 mod pipeline_cmd;
 mod synthetic_drive;
 
@@ -26,6 +27,10 @@ struct Cli {
 enum Command {
     /// Pseudo steering labels (h2) from a pose file.
     Label(label_cmd::LabelArgs),
+    /// LiDAR odometry (h1): the pose of every sweep.
+    Odometry(odometry_cmd::OdometryArgs),
+    /// Accuracy of estimated poses against a reference (RPE per step, drift).
+    OdometryEval(odometry_cmd::EvalArgs),
     /// Run the pipeline stages that exist on the embedded synthetic default.
     Pipeline(pipeline_cmd::PipelineArgs),
 }
@@ -41,6 +46,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Label(args) => label_cmd::run(&args),
+        Command::Odometry(args) => odometry_cmd::run(&args),
+        Command::OdometryEval(args) => odometry_cmd::run_eval(&args),
         Command::Pipeline(args) => pipeline_cmd::run(&args),
     };
     match result {

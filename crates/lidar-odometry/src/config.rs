@@ -1,0 +1,147 @@
+//! One flat configuration with named presets.
+
+/// The residual minimised by registration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Residual {
+    /// KISS-ICP: point to nearest map point, Geman–McClure kernel.
+    PointToPoint,
+    /// Point to the plane of the nearest map point's voxel (its normal from the voxel's points);
+    /// point-to-point where that voxel is not planar. Same kernel.
+    PointToPlane,
+}
+
+/// How sweeps are motion-compensated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DeskewMode {
+    /// No compensation (KITTI odometry scans are already compensated).
+    Off,
+    /// Per-point times from the scan (`time_offset_s`), or from the azimuth when a scan has
+    /// none (a spinning sensor turning clockwise seen from above, as Velodynes do).
+    Auto {
+        /// Duration of one sweep in seconds, for azimuth-derived times (0.1 s at 10 Hz).
+        sweep_period_s: f64,
+    },
+}
+
+/// Settings of [`crate::Odometry`]. Defaults are KISS-ICP's (methods.md §B.1) except where noted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OdometryConfig {
+    /// Points farther than this are dropped, metres (KISS-ICP 100).
+    pub max_range_m: f64,
+    /// Points nearer than this are dropped, metres (KISS-ICP 0; 0.5 here for the ego vehicle's
+    /// own returns, a common setting of real sensors).
+    pub min_range_m: f64,
+    /// Voxel size of the local map, metres (KISS-ICP `max_range / 100`).
+    pub voxel_size_m: f64,
+    /// Points kept per map voxel (20).
+    pub max_points_per_voxel: usize,
+    /// The map is fed the sweep downsampled at this fraction of the voxel size (KISS-ICP α 0.5).
+    pub map_downsample_factor: f64,
+    /// Registration uses the sweep downsampled at this multiple of the voxel size (β 1.5).
+    pub source_downsample_factor: f64,
+    /// Initial correspondence threshold σ0, metres (2.0).
+    pub initial_threshold_m: f64,
+    /// Model errors below this do not update the adaptive threshold, metres (0.1).
+    pub min_motion_m: f64,
+    /// Floor of the kernel annealing, metres: registration starts at the adaptive σ and halves the
+    /// kernel after each convergence down to this (KISS-ICP: no annealing, i.e. a floor ≥ σ).
+    pub kernel_floor_m: f64,
+    /// Weight of point-to-point residuals on non-planar voxels in point-to-plane mode (0.3 in the default preset).
+    pub point_weight: f64,
+    /// Gauss–Newton iteration cap (500).
+    pub max_iterations: usize,
+    /// Convergence when the update's norm falls below this (1e-4).
+    pub convergence: f64,
+    /// Residual.
+    pub residual: Residual,
+    /// Motion compensation.
+    pub deskew: DeskewMode,
+}
+
+impl Default for OdometryConfig {
+    fn default() -> Self {
+        Self::point_to_plane()
+    }
+}
+
+impl OdometryConfig {
+    /// KISS-ICP's defaults: point-to-point, voxel 1 m, 20 points per voxel, σ0 2 m.
+    #[must_use]
+    pub fn kiss_icp() -> Self {
+        Self {
+            max_range_m: 100.0,
+            min_range_m: 0.5,
+            voxel_size_m: 1.0,
+            max_points_per_voxel: 20,
+            map_downsample_factor: 0.5,
+            source_downsample_factor: 1.5,
+            initial_threshold_m: 2.0,
+            min_motion_m: 0.1,
+            kernel_floor_m: f64::INFINITY,
+            point_weight: 1.0,
+            max_iterations: 500,
+            convergence: 1e-4,
+            residual: Residual::PointToPoint,
+            deskew: DeskewMode::Auto { sweep_period_s: 0.1 },
+        }
+    }
+
+    /// The project's default: KISS-ICP's map and adaptive threshold with the point-to-plane
+    /// residual (non-planar correspondences kept at 0.3 of the weight), a denser registration
+    /// sample (source voxels of 1 × the map voxel, not 1.5) and kernel annealing down to half a
+    /// voxel (see `cargo xtask bench odometry` and the synthetic tests).
+    #[must_use]
+    pub fn point_to_plane() -> Self {
+        Self {
+            residual: Residual::PointToPlane,
+            source_downsample_factor: 1.0,
+            kernel_floor_m: 0.5,
+            point_weight: 0.3,
+            ..Self::kiss_icp()
+        }
+    }
+
+    /// Checks the settings.
+    ///
+    /// # Errors
+    /// A message naming the setting that is out of its domain.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !pos(self.max_range_m) || !(self.min_range_m >= 0.0 && self.min_range_m < self.max_range_m) {
+            return Err(format!(
+                "need 0 <= min_range_m ({}) < max_range_m ({})",
+                self.min_range_m, self.max_range_m
+            ));
+        }
+        if !pos(self.voxel_size_m) {
+            return Err(format!(
+                "voxel_size_m must be positive, got {}",
+                self.voxel_size_m
+            ));
+        }
+        if !pos(self.map_downsample_factor) || !pos(self.source_downsample_factor) {
+            return Err("downsample factors must be positive".into());
+        }
+        if self.max_points_per_voxel == 0 {
+            return Err("max_points_per_voxel must be at least 1".into());
+        }
+        if !pos(self.initial_threshold_m) || !(self.min_motion_m >= 0.0) {
+            return Err("initial_threshold_m must be positive and min_motion_m non-negative".into());
+        }
+        if !(self.point_weight >= 0.0 && self.point_weight.is_finite()) {
+            return Err("point_weight must be a finite number ≥ 0".into());
+        }
+        if !(self.kernel_floor_m > 0.0) {
+            return Err("kernel_floor_m must be positive (infinity disables annealing)".into());
+        }
+        if self.max_iterations == 0 || !pos(self.convergence) {
+            return Err("max_iterations must be ≥ 1 and convergence positive".into());
+        }
+        if let DeskewMode::Auto { sweep_period_s } = self.deskew {
+            if !pos(sweep_period_s) {
+                return Err(format!("sweep_period_s must be positive, got {sweep_period_s}"));
+            }
+        }
+        Ok(())
+    }
+}

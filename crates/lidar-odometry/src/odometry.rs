@@ -1,0 +1,179 @@
+//! The per-sweep pipeline (KISS-ICP's `RegisterFrame`, methods.md §B.2).
+
+use dataset::LidarScan;
+use spatial::{Pose, Timestamp};
+
+use crate::adaptive_threshold::AdaptiveThreshold;
+use crate::config::{DeskewMode, OdometryConfig};
+use crate::deskew::{azimuth_times, deskew};
+use crate::preprocess::{crop, voxel_downsample};
+use crate::registration::{Degeneracy, RegistrationParams, register};
+use crate::{Point, VoxelMap};
+
+/// Bad settings.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OdometryError {
+    /// A configuration value is out of its domain.
+    #[error("invalid odometry setting: {0}")]
+    InvalidConfig(String),
+}
+
+/// Something the caller must know about one frame; the pose is still returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameWarning {
+    /// No point survived the range crop: the pose is the constant-velocity prediction.
+    EmptyScan,
+    /// Too few correspondences to register: the pose is the prediction.
+    TooFewCorrespondences,
+}
+
+/// The outcome of one sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameResult {
+    /// The sensor pose in the frame of the first sweep (sensor axes).
+    pub first_from_sensor: Pose,
+    /// Gauss–Newton iterations.
+    pub iterations: usize,
+    /// Whether registration converged (always `true` for the first frame, which defines the map).
+    pub converged: bool,
+    /// How well the scene constrains the motion.
+    pub degeneracy: Degeneracy,
+    /// Points used for registration after downsampling.
+    pub source_points: usize,
+    /// Correspondences of the final iteration.
+    pub correspondences: usize,
+    /// The adaptive threshold σ used, metres.
+    pub sigma_m: f64,
+    /// A warning, if any.
+    pub warning: Option<FrameWarning>,
+}
+
+/// LiDAR odometry over a sequence of sweeps.
+#[derive(Debug, Clone)]
+pub struct Odometry {
+    config: OdometryConfig,
+    map: VoxelMap,
+    threshold: AdaptiveThreshold,
+    last_pose: Pose,
+    last_delta: Pose,
+    last_timestamp: Option<Timestamp>,
+    frames: usize,
+}
+
+impl Odometry {
+    /// A new odometry.
+    ///
+    /// # Errors
+    /// If the configuration is invalid.
+    pub fn new(config: OdometryConfig) -> Result<Self, OdometryError> {
+        config.validate().map_err(OdometryError::InvalidConfig)?;
+        Ok(Self {
+            map: VoxelMap::new(config.voxel_size_m, config.max_points_per_voxel),
+            threshold: AdaptiveThreshold::new(
+                config.initial_threshold_m,
+                config.min_motion_m,
+                config.max_range_m,
+            ),
+            config,
+            last_pose: Pose::identity(),
+            last_delta: Pose::identity(),
+            last_timestamp: None,
+            frames: 0,
+        })
+    }
+
+    /// The local map.
+    #[must_use]
+    pub fn map(&self) -> &VoxelMap {
+        &self.map
+    }
+
+    /// Registers the next sweep.
+    pub fn register(&mut self, scan: &LidarScan) -> FrameResult {
+        let points: Vec<Point> = scan
+            .points_m()
+            .iter()
+            .map(|p| Point::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+            .collect();
+        let interval_s = match (self.last_timestamp, scan.timestamp()) {
+            (Some(a), Some(b)) if b > a => Some((b - a) as f64 * 1e-9),
+            _ => None,
+        };
+        let points = match self.config.deskew {
+            DeskewMode::Off => points,
+            _ if self.frames < 2 => points,
+            DeskewMode::Auto { sweep_period_s } => {
+                let times: Vec<f64> = match scan.time_offset_s() {
+                    Some(t) => t.iter().map(|&v| f64::from(v)).collect(),
+                    None => azimuth_times(&points, scan.axes(), sweep_period_s),
+                };
+                deskew(
+                    &points,
+                    &times,
+                    &self.last_delta,
+                    interval_s.unwrap_or(sweep_period_s),
+                )
+            }
+        };
+        let cfg = &self.config;
+        let frame = crop(&points, cfg.min_range_m, cfg.max_range_m);
+        let map_points = voxel_downsample(&frame, cfg.map_downsample_factor * cfg.voxel_size_m);
+        let source = voxel_downsample(&map_points, cfg.source_downsample_factor * cfg.voxel_size_m);
+        let sigma = self.threshold.sigma_m();
+        let guess = self.last_pose * self.last_delta;
+        let mut result = FrameResult {
+            first_from_sensor: guess,
+            iterations: 0,
+            converged: self.frames == 0,
+            degeneracy: Degeneracy::default(),
+            source_points: source.len(),
+            correspondences: 0,
+            sigma_m: sigma,
+            warning: None,
+        };
+        if frame.is_empty() {
+            result.warning = Some(FrameWarning::EmptyScan);
+        } else if !self.map.is_empty() {
+            let reg = register(
+                &source,
+                &self.map,
+                &guess,
+                &RegistrationParams {
+                    max_correspondence_m: 3.0 * sigma,
+                    kernel_scale: sigma,
+                    kernel_floor: cfg.kernel_floor_m,
+                    point_weight: cfg.point_weight,
+                    residual: cfg.residual,
+                    max_iterations: cfg.max_iterations,
+                    convergence: cfg.convergence,
+                },
+            );
+            if reg.correspondences < 6 {
+                result.warning = Some(FrameWarning::TooFewCorrespondences);
+            }
+            result.first_from_sensor = reg.map_from_sensor;
+            result.iterations = reg.iterations;
+            result.converged = reg.converged;
+            result.degeneracy = reg.degeneracy;
+            result.correspondences = reg.correspondences;
+            self.threshold.update(&(guess.inverse() * reg.map_from_sensor));
+        }
+        // Re-normalise: `UnitQuaternion` products do not, and `last_pose⁻¹ · pose` (a conjugate,
+        // exact only for unit norm) would square any norm error every frame.
+        result.first_from_sensor.rotation =
+            nalgebra::UnitQuaternion::new_normalize(result.first_from_sensor.rotation.into_inner());
+        let pose = result.first_from_sensor;
+        if !frame.is_empty() {
+            let world: Vec<Point> = map_points
+                .iter()
+                .map(|p| (pose * nalgebra::Point3::from(*p)).coords)
+                .collect();
+            self.map.update(&world, &pose.translation.vector, cfg.max_range_m);
+        }
+        self.last_delta = self.last_pose.inverse() * pose;
+        self.last_pose = pose;
+        self.last_timestamp = scan.timestamp().or(self.last_timestamp);
+        self.frames += 1;
+        result
+    }
+}

@@ -1,0 +1,164 @@
+//! Analytic scenes and a ray-cast spinning LiDAR for closed-form odometry tests.
+#![allow(dead_code, missing_docs)]
+
+use dataset::LidarScan;
+use nalgebra::{Point3, Vector3};
+use spatial::{AxisConvention, Pose};
+
+/// A primitive of the analytic world (ISO axes: x forward, y left, z up).
+#[derive(Debug, Clone, Copy)]
+pub enum Shape {
+    /// Points p with n·p = d.
+    Plane { n: Vector3<f64>, d: f64 },
+    /// Axis-aligned box.
+    Box { min: Vector3<f64>, max: Vector3<f64> },
+    /// Vertical cylinder.
+    Pole { x: f64, y: f64, r: f64, z_max: f64 },
+    /// Infinite tube of radius r around the x axis (seen from inside).
+    Tube { r: f64 },
+}
+
+fn hit(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<f64> {
+    let eps = 1e-9;
+    match *shape {
+        Shape::Plane { n, d: off } => {
+            let den = n.dot(d);
+            (den.abs() > eps)
+                .then(|| (off - n.dot(o)) / den)
+                .filter(|t| *t > eps)
+        }
+        Shape::Box { min, max } => {
+            let (mut t0, mut t1) = (eps, f64::INFINITY);
+            for a in 0..3 {
+                if d[a].abs() < eps {
+                    if o[a] < min[a] || o[a] > max[a] {
+                        return None;
+                    }
+                } else {
+                    let (ta, tb) = ((min[a] - o[a]) / d[a], (max[a] - o[a]) / d[a]);
+                    t0 = t0.max(ta.min(tb));
+                    t1 = t1.min(ta.max(tb));
+                }
+            }
+            (t0 <= t1).then_some(t0)
+        }
+        Shape::Pole { x, y, r, z_max } => {
+            let (ox, oy) = (o.x - x, o.y - y);
+            let a = d.x * d.x + d.y * d.y;
+            let b = 2.0 * (ox * d.x + oy * d.y);
+            let c = ox * ox + oy * oy - r * r;
+            let disc = b * b - 4.0 * a * c;
+            if a < eps || disc < 0.0 {
+                return None;
+            }
+            let t = (-b - disc.sqrt()) / (2.0 * a);
+            (t > eps && o.z + t * d.z <= z_max).then_some(t)
+        }
+        Shape::Tube { r } => {
+            let a = d.y * d.y + d.z * d.z;
+            let b = 2.0 * (o.y * d.y + o.z * d.z);
+            let c = o.y * o.y + o.z * o.z - r * r;
+            let disc = b * b - 4.0 * a * c;
+            if a < eps || disc < 0.0 {
+                return None;
+            }
+            Some((-b + disc.sqrt()) / (2.0 * a)).filter(|t| *t > eps)
+        }
+    }
+}
+
+/// A street: ground, two rows of buildings (15 m long, 4 m gaps, pillars), poles and parked cars.
+pub fn street() -> Vec<Shape> {
+    let mut s = vec![Shape::Plane {
+        n: Vector3::z(),
+        d: -1.8,
+    }];
+    for side in [-1.0, 1.0] {
+        let near = side * 9.0;
+        for k in -6i32..=6 {
+            let x0 = f64::from(k) * 19.0 + if side > 0.0 { 0.0 } else { 7.0 };
+            // A building block 15 m long, 12 m deep.
+            let (y0, y1) = if side > 0.0 {
+                (near, near + 12.0)
+            } else {
+                (near - 12.0, near)
+            };
+            s.push(Shape::Box {
+                min: Vector3::new(x0, y0, -1.8),
+                max: Vector3::new(x0 + 15.0, y1, 10.0),
+            });
+            // Pillars along its front every 3 m.
+            for j in 0..5 {
+                let x = x0 + 1.0 + 3.0 * f64::from(j);
+                let y = near - side * 0.5;
+                s.push(Shape::Box {
+                    min: Vector3::new(x, y.min(near), -1.8),
+                    max: Vector3::new(x + 0.6, y.max(near), 4.0),
+                });
+            }
+            s.push(Shape::Pole {
+                x: x0 + 9.0,
+                y: side * 7.0,
+                r: 0.15,
+                z_max: 3.5,
+            });
+            let xc = x0 + 3.0 + f64::from(k.rem_euclid(3));
+            s.push(Shape::Box {
+                min: Vector3::new(xc, side * 5.2 - 0.9, -1.8),
+                max: Vector3::new(xc + 4.2, side * 5.2 + 0.9, -0.3),
+            });
+        }
+    }
+    s
+}
+
+/// A single wall (a plane) and the ground: translation along the wall is unconstrained.
+pub fn single_wall() -> Vec<Shape> {
+    vec![
+        Shape::Plane {
+            n: Vector3::z(),
+            d: -1.8,
+        },
+        Shape::Plane {
+            n: Vector3::y(),
+            d: 5.0,
+        },
+    ]
+}
+
+/// A smooth circular tunnel along x.
+pub fn tunnel() -> Vec<Shape> {
+    vec![Shape::Tube { r: 4.0 }]
+}
+
+/// Casts a `beams × columns` spinning LiDAR (elevations −24.8°..+2°) from `world_from_sensor`;
+/// returns the hits in the sensor frame (ISO axes), ring by ring.
+pub fn scan(world: &[Shape], world_from_sensor: &Pose, beams: usize, columns: usize) -> LidarScan {
+    let mut pts = Vec::with_capacity(beams * columns);
+    let o = world_from_sensor.translation.vector;
+    for b in 0..beams {
+        let elev = (-24.8 + 26.8 * b as f64 / (beams - 1) as f64).to_radians();
+        for c in 0..columns {
+            let az = std::f64::consts::TAU * c as f64 / columns as f64;
+            let d_sensor = Vector3::new(elev.cos() * az.cos(), elev.cos() * az.sin(), elev.sin());
+            let d = world_from_sensor.rotation * d_sensor;
+            let t = world
+                .iter()
+                .filter_map(|s| hit(s, &o, &d))
+                .fold(f64::INFINITY, f64::min);
+            if t.is_finite() && t < 80.0 {
+                let p = Point3::from(o + d * t);
+                let local = world_from_sensor.inverse_transform_point(&p);
+                #[allow(clippy::cast_possible_truncation)]
+                pts.push([local.x as f32, local.y as f32, local.z as f32]);
+            }
+        }
+    }
+    LidarScan::new(None, pts, AxisConvention::Iso8855).expect("finite")
+}
+
+/// Translation (m) and rotation (deg) of `a⁻¹ b`.
+pub fn error(a: &Pose, b: &Pose) -> (f64, f64) {
+    let e = a.inverse() * b;
+    (e.translation.vector.norm(), e.rotation.angle().to_degrees())
+}

@@ -1,0 +1,170 @@
+//! Odometry against closed-form truth: ray-cast scans of analytic scenes.
+#![allow(missing_docs, clippy::unwrap_used)]
+
+mod common;
+
+use common::{Shape, error, scan, single_wall, street, tunnel};
+use lidar_odometry::preprocess::voxel_downsample;
+use lidar_odometry::registration::register;
+use lidar_odometry::{Odometry, OdometryConfig, Point, RegistrationParams, Residual, VoxelMap};
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use spatial::Pose;
+
+fn motion() -> Pose {
+    // 0.9 m forward, 0.15 m left, 2 cm up, yaw 2° left, a little pitch and roll.
+    Pose::from_parts(
+        Translation3::new(0.9, 0.15, 0.02),
+        UnitQuaternion::from_euler_angles(0.003, -0.004, 0.035),
+    )
+}
+
+fn two_scans(world: &[Shape], cfg: OdometryConfig) -> (Pose, lidar_odometry::FrameResult) {
+    let mut odom = Odometry::new(cfg).unwrap();
+    let start = Pose::translation(0.0, 0.3, 0.0);
+    odom.register(&scan(world, &start, 64, 1024));
+    let truth = motion();
+    let r = odom.register(&scan(world, &(start * truth), 64, 1024));
+    (truth, r)
+}
+
+fn points(s: &dataset::LidarScan) -> Vec<Point> {
+    s.points_m()
+        .iter()
+        .map(|p| Point::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+        .collect()
+}
+
+/// A local map of the street from five sweeps at known poses (as after a few frames of driving).
+fn street_map() -> VoxelMap {
+    let world = street();
+    let mut map = VoxelMap::new(1.0, 20);
+    for i in 0..5 {
+        let at = Pose::translation(-0.8 * f64::from(i), 0.1 * f64::from(i % 2), 0.0);
+        let world_pts: Vec<Point> = voxel_downsample(&points(&scan(&world, &at, 64, 1024)), 0.5)
+            .iter()
+            .map(|p| (at * nalgebra::Point3::from(*p)).coords)
+            .collect();
+        map.update(&world_pts, &at.translation.vector, 100.0);
+    }
+    map
+}
+
+#[test]
+fn recovers_a_known_rigid_motion_in_a_street() {
+    let map = street_map();
+    let truth = motion();
+    let source = voxel_downsample(
+        &voxel_downsample(&points(&scan(&street(), &truth, 64, 1024)), 0.5),
+        1.0,
+    );
+    for (residual, max_t, max_r) in [
+        (Residual::PointToPlane, 0.01, 0.05),
+        (Residual::PointToPoint, 0.03, 0.25),
+    ] {
+        let params = RegistrationParams {
+            max_correspondence_m: 6.0,
+            kernel_scale: 2.0,
+            kernel_floor: 0.5,
+            point_weight: 0.3,
+            residual,
+            max_iterations: 500,
+            convergence: 1e-4,
+        };
+        let r = register(&source, &map, &Pose::identity(), &params);
+        let (dt, dr) = error(&truth, &r.map_from_sensor);
+        assert!(r.converged, "{residual:?}: {r:?}");
+        // Point-to-point is biased by the different sampling of map and sweep.
+        assert!(
+            dt < max_t && dr < max_r,
+            "{residual:?}: error {dt:.4} m, {dr:.4} deg after {} iterations",
+            r.iterations
+        );
+        assert!(!r.degeneracy.is_degenerate(), "{:?}", r.degeneracy);
+    }
+}
+
+#[test]
+fn a_curved_sequence_stays_on_the_known_trajectory() {
+    // 20 sweeps on an arc of radius 40 m to the left, 1 m per sweep.
+    let cfg = OdometryConfig {
+        deskew: lidar_odometry::DeskewMode::Off,
+        ..OdometryConfig::default()
+    };
+    let mut odom = Odometry::new(cfg).unwrap();
+    let world = street();
+    let start = Pose::translation(-10.0, 0.0, 0.0);
+    let step = Pose::from_parts(
+        Translation3::new(
+            40.0 * (1.0f64 / 40.0).sin(),
+            40.0 * (1.0 - (1.0f64 / 40.0).cos()),
+            0.0,
+        ),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0 / 40.0),
+    );
+    let mut truth = Pose::identity();
+    let mut worst: (f64, f64) = (0.0, 0.0);
+    for i in 0..20 {
+        let r = odom.register(&scan(&world, &(start * truth), 32, 720));
+        let (dt, dr) = error(&truth, &r.first_from_sensor);
+        worst = (worst.0.max(dt), worst.1.max(dr));
+        assert!(i == 0 || r.converged, "sweep {i}: {r:?}");
+        truth *= step;
+    }
+    assert!(
+        worst.0 < 0.05 && worst.1 < 0.1,
+        "worst error {:.4} m, {:.4} deg",
+        worst.0,
+        worst.1
+    );
+    // KISS-ICP's single-stage kernel on the same drive: the first 1 m step from a zero-velocity
+    // guess already leaves a decimetre.
+    let mut kiss = Odometry::new(OdometryConfig {
+        deskew: lidar_odometry::DeskewMode::Off,
+        ..OdometryConfig::kiss_icp()
+    })
+    .unwrap();
+    kiss.register(&scan(&world, &start, 32, 720));
+    let r = kiss.register(&scan(&world, &(start * step), 32, 720));
+    assert!(error(&step, &r.first_from_sensor).0 > 0.1);
+}
+
+#[test]
+fn degeneracy_flags_a_single_wall_and_a_tunnel_but_not_a_street() {
+    let cfg = || OdometryConfig {
+        deskew: lidar_odometry::DeskewMode::Off,
+        ..OdometryConfig::default()
+    };
+    let (_, wall) = two_scans(&single_wall(), cfg());
+    assert!(wall.degeneracy.is_degenerate(), "{:?}", wall.degeneracy);
+    // The unconstrained direction is along the wall (x).
+    assert!(
+        wall.degeneracy.weakest_translation_axis[0].abs() > 0.9,
+        "{:?}",
+        wall.degeneracy
+    );
+    let (_, tube) = two_scans(&tunnel(), cfg());
+    assert!(tube.degeneracy.is_degenerate(), "{:?}", tube.degeneracy);
+    assert!(
+        tube.degeneracy.weakest_translation_axis[0].abs() > 0.9,
+        "{:?}",
+        tube.degeneracy
+    );
+    let (_, street) = two_scans(&street(), cfg());
+    assert!(street.degeneracy.translation_min_eig > 10.0 * wall.degeneracy.translation_min_eig.max(1e-4));
+}
+
+#[test]
+fn empty_scans_give_a_typed_warning_and_the_prediction() {
+    let mut odom = Odometry::new(OdometryConfig::default()).unwrap();
+    let empty = dataset::LidarScan::new(None, vec![], spatial::AxisConvention::Iso8855).unwrap();
+    let r = odom.register(&empty);
+    assert_eq!(r.warning, Some(lidar_odometry::FrameWarning::EmptyScan));
+    assert_eq!(r.first_from_sensor, Pose::identity());
+    assert!(
+        Odometry::new(OdometryConfig {
+            voxel_size_m: -1.0,
+            ..OdometryConfig::default()
+        })
+        .is_err()
+    );
+}

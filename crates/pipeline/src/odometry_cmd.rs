@@ -1,0 +1,430 @@
+//! `ssil odometry`: LiDAR odometry over a dataset's sweeps, and `ssil odometry-eval`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context as _, bail};
+use clap::{Args, ValueEnum};
+use dataset::LidarScan;
+use dataset_kitti::KittiSequence;
+use dataset_pcd::PcdDir;
+use lidar_odometry::{DeskewMode, FrameResult, Odometry, OdometryConfig, Residual};
+use serde::{Deserialize, Serialize};
+use spatial::metrics::{Delta, rpe};
+use spatial::{AxisConvention, Pose, Timestamp, Trajectory, text};
+
+use crate::fsio::{read_text, write_atomic};
+use crate::label_cmd::{Frame, PoseFormat};
+
+/// Datasets with LiDAR sweeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ScanDataset {
+    /// KITTI odometry: `velodyne/*.bin`, `calib.txt`, `times.txt` (and `poses.txt`).
+    Kitti,
+    /// A folder of `N.pcd` files in numeric order.
+    PcdDir,
+}
+
+/// A switch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OnOff {
+    /// Enabled.
+    On,
+    /// Disabled.
+    Off,
+}
+
+/// Arguments of `ssil odometry`.
+#[derive(Debug, Args)]
+pub struct OdometryArgs {
+    /// Dataset kind.
+    #[arg(long, value_enum)]
+    pub dataset: ScanDataset,
+    /// Dataset folder (a KITTI sequence folder, or the folder of PCD files).
+    #[arg(long)]
+    pub root: PathBuf,
+    /// Output pose file: the sensor pose in the frame of the first sweep, sensor axes.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Output format.
+    #[arg(long, value_enum, default_value = "kitti")]
+    pub format: PoseFormat,
+    /// TOML file of settings (`preset = "point-to-plane" | "kiss-icp"` and any field of the
+    /// odometry configuration).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Per-scan statistics (timings, iterations, degeneracy) as JSON.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+    /// Axes of PCD files (they do not say).
+    #[arg(long, value_enum, default_value = "iso")]
+    pub pcd_frame: Frame,
+    /// KITTI: rotate each point up by 0.205° about `p × z`, correcting the HDL-64 calibration's
+    /// vertical-angle bias (as KISS-ICP's KITTI loader does).
+    #[arg(long, value_enum, default_value = "on")]
+    pub kitti_vertical_correction: OnOff,
+    /// Use only the first N scans.
+    #[arg(long)]
+    pub max_scans: Option<usize>,
+}
+
+/// Settings file: a preset and overrides.
+#[derive(Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConfigFile {
+    preset: Option<String>,
+    max_range_m: Option<f64>,
+    min_range_m: Option<f64>,
+    voxel_size_m: Option<f64>,
+    max_points_per_voxel: Option<usize>,
+    map_downsample_factor: Option<f64>,
+    source_downsample_factor: Option<f64>,
+    initial_threshold_m: Option<f64>,
+    min_motion_m: Option<f64>,
+    kernel_floor_m: Option<f64>,
+    point_weight: Option<f64>,
+    max_iterations: Option<usize>,
+    convergence: Option<f64>,
+    /// `"off"` or `"auto"`.
+    deskew: Option<String>,
+    sweep_period_s: Option<f64>,
+}
+
+/// Resolves the configuration: preset, then the dataset's default deskew, then the file.
+pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Result<OdometryConfig> {
+    let parsed: ConfigFile = match file {
+        Some(path) => toml::from_str(&read_text(path)?)
+            .with_context(|| format!("{}: invalid odometry settings", path.display()))?,
+        None => ConfigFile::default(),
+    };
+    let at = |m: String| {
+        anyhow::anyhow!(
+            "{}: {m}",
+            file.map_or_else(String::new, |p| p.display().to_string())
+        )
+    };
+    let mut cfg = match parsed.preset.as_deref() {
+        None | Some("point-to-plane") => OdometryConfig::point_to_plane(),
+        Some("kiss-icp") => OdometryConfig::kiss_icp(),
+        Some(other) => return Err(at(format!("unknown preset `{other}` (point-to-plane, kiss-icp)"))),
+    };
+    // KITTI odometry scans are already motion-compensated.
+    if dataset == ScanDataset::Kitti {
+        cfg.deskew = DeskewMode::Off;
+    }
+    macro_rules! set {
+        ($($f:ident),*) => { $(if let Some(v) = parsed.$f { cfg.$f = v; })* };
+    }
+    set!(
+        max_range_m,
+        min_range_m,
+        voxel_size_m,
+        max_points_per_voxel,
+        initial_threshold_m,
+        min_motion_m
+    );
+    set!(
+        max_iterations,
+        convergence,
+        map_downsample_factor,
+        source_downsample_factor,
+        kernel_floor_m,
+        point_weight
+    );
+    let period = parsed.sweep_period_s.unwrap_or(0.1);
+    match parsed.deskew.as_deref() {
+        None => {
+            if let DeskewMode::Auto { sweep_period_s } = &mut cfg.deskew {
+                *sweep_period_s = period;
+            }
+        }
+        Some("off") => cfg.deskew = DeskewMode::Off,
+        Some("auto") => {
+            cfg.deskew = DeskewMode::Auto {
+                sweep_period_s: period,
+            }
+        }
+        Some(other) => return Err(at(format!("deskew must be \"off\" or \"auto\", not `{other}`"))),
+    }
+    cfg.validate().map_err(at)?;
+    Ok(cfg)
+}
+
+/// A source of sweeps.
+enum Source {
+    Kitti(KittiSequence, bool),
+    Pcd(PcdDir),
+}
+
+impl Source {
+    fn open(args: &OdometryArgs) -> anyhow::Result<Self> {
+        Ok(match args.dataset {
+            ScanDataset::Kitti => Self::Kitti(
+                KittiSequence::open(&args.root)?,
+                args.kitti_vertical_correction == OnOff::On,
+            ),
+            ScanDataset::PcdDir => {
+                let axes = AxisConvention::from(args.pcd_frame);
+                Self::Pcd(PcdDir::open(&args.root, axes)?)
+            }
+        })
+    }
+    fn len(&self) -> usize {
+        match self {
+            Self::Kitti(s, _) => s.len(),
+            Self::Pcd(d) => d.len(),
+        }
+    }
+    /// Sweep `i`, and the number of non-finite points the reader dropped.
+    fn read(&self, i: usize) -> anyhow::Result<(LidarScan, usize)> {
+        Ok(match self {
+            Self::Kitti(s, false) => (s.read_scan(i)?, 0),
+            Self::Kitti(s, true) => {
+                let offset = dataset_kitti::VERTICAL_OFFSET_DEG.to_radians();
+                (dataset_kitti::correct_vertical_angle(s.read_scan(i)?, offset)?, 0)
+            }
+            Self::Pcd(d) => {
+                let c = d.read(i)?;
+                (c.scan, c.dropped_non_finite)
+            }
+        })
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct FrameStats {
+    index: usize,
+    timestamp_s: Option<f64>,
+    time_ms: f64,
+    iterations: usize,
+    converged: bool,
+    input_points: usize,
+    dropped_non_finite: usize,
+    source_points: usize,
+    correspondences: usize,
+    sigma_m: f64,
+    translation_min_eig: f64,
+    rotation_min_eig_m2: f64,
+    weakest_translation_axis: [f64; 3],
+    degenerate: bool,
+    warning: Option<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct Stats {
+    dataset: String,
+    root: String,
+    scans: usize,
+    residual: String,
+    deskew: String,
+    median_time_ms: f64,
+    mean_time_ms: f64,
+    threads: usize,
+    frames: Vec<FrameStats>,
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match s.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => s[n / 2],
+        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+    }
+}
+
+/// Runs `ssil odometry`.
+pub fn run(args: &OdometryArgs) -> anyhow::Result<()> {
+    let cfg = resolve_config(args.config.as_deref(), args.dataset)?;
+    let source = Source::open(args)?;
+    let n = args.max_scans.map_or(source.len(), |m| m.min(source.len()));
+    if n == 0 {
+        bail!("{}: no scans", args.root.display());
+    }
+    let mut odom = Odometry::new(cfg.clone())?;
+    let bar = indicatif::ProgressBar::new(n as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} scans, {per_sec}, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_prefix("odometry");
+    let mut poses: Vec<Pose> = Vec::with_capacity(n);
+    let mut stamps: Vec<Option<Timestamp>> = Vec::with_capacity(n);
+    let mut frames = Vec::with_capacity(n);
+    for i in 0..n {
+        let (scan, dropped) = source.read(i)?;
+        let t0 = Instant::now();
+        let r: FrameResult = odom.register(&scan);
+        let time_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if let Some(w) = r.warning {
+            tracing::warn!(scan = i, ?w, "odometry warning");
+        }
+        frames.push(FrameStats {
+            index: i,
+            timestamp_s: scan.timestamp().map(Timestamp::as_secs_f64),
+            time_ms,
+            iterations: r.iterations,
+            converged: r.converged,
+            input_points: scan.len(),
+            dropped_non_finite: dropped,
+            source_points: r.source_points,
+            correspondences: r.correspondences,
+            sigma_m: r.sigma_m,
+            translation_min_eig: r.degeneracy.translation_min_eig,
+            rotation_min_eig_m2: r.degeneracy.rotation_min_eig_m2,
+            weakest_translation_axis: r.degeneracy.weakest_translation_axis,
+            degenerate: i > 0 && r.degeneracy.is_degenerate(),
+            warning: r.warning.map(|w| format!("{w:?}")),
+        });
+        poses.push(r.first_from_sensor);
+        stamps.push(scan.timestamp());
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let timestamps: Option<Vec<Timestamp>> = stamps.into_iter().collect();
+    let text = match args.format {
+        PoseFormat::Kitti => text::write_kitti_poses(&poses),
+        PoseFormat::Tum => {
+            let Some(ts) = timestamps.clone() else {
+                bail!(
+                    "--format tum needs a timestamp for every scan; {} has none",
+                    args.root.display()
+                );
+            };
+            text::write_tum(&Trajectory::new(poses.clone(), Some(ts)).context("scan times do not increase")?)
+        }
+    };
+    write_atomic(&args.out, text.as_bytes())?;
+    let times: Vec<f64> = frames.iter().skip(1).map(|f| f.time_ms).collect();
+    let stats = Stats {
+        dataset: format!("{:?}", args.dataset),
+        root: args.root.display().to_string(),
+        scans: n,
+        residual: match cfg.residual {
+            Residual::PointToPoint => "point-to-point",
+            Residual::PointToPlane => "point-to-plane",
+        }
+        .to_owned(),
+        deskew: format!("{:?}", cfg.deskew),
+        median_time_ms: median(&times),
+        mean_time_ms: times.iter().sum::<f64>() / times.len().max(1) as f64,
+        threads: rayon::current_num_threads(),
+        frames,
+    };
+    if let Some(path) = &args.stats {
+        write_atomic(path, serde_json::to_string_pretty(&stats)?.as_bytes())?;
+    }
+    let degenerate = stats.frames.iter().filter(|f| f.degenerate).count();
+    #[allow(clippy::print_stderr)]
+    {
+        eprintln!(
+            "odometry: {n} scans, median {:.1} ms/scan ({} threads, {}, deskew {}), {degenerate} degenerate; wrote {}",
+            stats.median_time_ms,
+            stats.threads,
+            stats.residual,
+            stats.deskew,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `ssil odometry-eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Estimated poses (KITTI format).
+    #[arg(long)]
+    pub estimate: PathBuf,
+    /// Reference poses (KITTI format).
+    #[arg(long)]
+    pub reference: PathBuf,
+    /// KITTI `calib.txt`: the reference is camera-0 ground truth, mapped to the velodyne frame with `Tr`.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Evaluate from this frame on (KITTI 00's ground truth is off for frames 0–14).
+    #[arg(long, default_value_t = 0)]
+    pub from: usize,
+}
+
+/// Accuracy of an estimate against a reference, from frame `from` on.
+#[derive(Debug, Serialize)]
+pub struct EvalResult {
+    /// Frames compared.
+    pub frames: usize,
+    /// RPE translation RMSE per frame step, metres.
+    pub rpe_translation_m: f64,
+    /// RPE rotation RMSE per frame step, degrees.
+    pub rpe_rotation_deg: f64,
+    /// RMSE of the yaw part of the per-step rotation error, degrees (what h2 uses).
+    pub rpe_yaw_deg: f64,
+    /// End-point error after re-anchoring at `from`, in % of the reference path length.
+    pub drift_percent: f64,
+    /// Reference path length, metres.
+    pub distance_m: f64,
+}
+
+fn read_kitti(path: &Path) -> anyhow::Result<Vec<Pose>> {
+    text::parse_kitti_poses(&read_text(path)?)
+        .map_err(|e| anyhow::anyhow!("{}:{}: {}", path.display(), e.line, e.cause))
+}
+
+/// Computes [`EvalResult`].
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalResult> {
+    let est = read_kitti(&args.estimate)?;
+    let mut reference = read_kitti(&args.reference)?;
+    if let Some(calib) = &args.calib {
+        let c =
+            dataset_kitti::parse_calib(&read_text(calib)?).with_context(|| calib.display().to_string())?;
+        let traj = Trajectory::new(reference, None).context("reference poses")?;
+        reference = traj.conjugate(&c.cam0_from_velo).poses().to_vec();
+    }
+    if est.len() != reference.len() {
+        bail!(
+            "{} has {} poses, {} has {}",
+            args.estimate.display(),
+            est.len(),
+            args.reference.display(),
+            reference.len()
+        );
+    }
+    if args.from + 2 > est.len() {
+        bail!("--from {} leaves fewer than 2 frames", args.from);
+    }
+    let (e, g) = (&est[args.from..], &reference[args.from..]);
+    let r = rpe(e, g, Delta::Frames(1))?;
+    let yaw_sq: Vec<f64> = e
+        .windows(2)
+        .zip(g.windows(2))
+        .map(|(ew, gw)| {
+            let err = (ew[0].inverse() * ew[1]).inverse() * (gw[0].inverse() * gw[1]);
+            let m = err.rotation.to_rotation_matrix();
+            m[(1, 0)].atan2(m[(0, 0)]).to_degrees().powi(2)
+        })
+        .collect();
+    let rpe_yaw_deg = (yaw_sq.iter().sum::<f64>() / yaw_sq.len() as f64).sqrt();
+    let last = e.len() - 1;
+    let err = (e[0].inverse() * e[last]).inverse() * (g[0].inverse() * g[last]);
+    let distance_m: f64 = g
+        .windows(2)
+        .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
+        .sum();
+    Ok(EvalResult {
+        frames: e.len(),
+        rpe_translation_m: r.translation_m.rmse,
+        rpe_rotation_deg: r.rotation_deg.rmse,
+        rpe_yaw_deg,
+        drift_percent: 100.0 * err.translation.vector.norm() / distance_m.max(1e-9),
+        distance_m,
+    })
+}
+
+/// Runs `ssil odometry-eval`: prints the result as JSON.
+pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let r = evaluate(args)?;
+    #[allow(clippy::print_stdout)]
+    {
+        println!("{}", serde_json::to_string(&r)?);
+    }
+    Ok(())
+}

@@ -1,0 +1,195 @@
+//! `cargo xtask bench odometry --peer kiss-icp`: both odometries on the same scans, one run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context as _, bail};
+use serde_json::Value;
+
+use crate::{build_ssil, run, say};
+
+/// Parses `bench <what> ...`.
+pub fn run_bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
+    match args.first().map(String::as_str) {
+        Some("odometry") => odometry(root, &args[1..]),
+        other => bail!("unknown benchmark {other:?}; known: odometry"),
+    }
+}
+
+fn flag<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .map(String::as_str)
+}
+
+/// Creates `target/venv-kiss` with `kiss-icp` and `numpy` from PyPI if it is missing.
+fn kiss_venv(root: &Path) -> anyhow::Result<PathBuf> {
+    let venv = root.join("target/venv-kiss");
+    let python = venv.join("bin/python");
+    let ok = python.is_file()
+        && Command::new(&python)
+            .args(["-c", "import kiss_icp, numpy"])
+            .status()
+            .is_ok_and(|s| s.success());
+    if !ok {
+        say("creating target/venv-kiss with kiss-icp from PyPI");
+        run(Command::new("python3").args(["-m", "venv"]).arg(&venv))?;
+        run(Command::new(venv.join("bin/pip")).args(["install", "--quiet", "kiss-icp", "numpy"]))?;
+    }
+    Ok(python)
+}
+
+fn read_json(path: &Path) -> anyhow::Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+fn num(v: &Value, key: &str) -> anyhow::Result<f64> {
+    v.get(key)
+        .and_then(Value::as_f64)
+        .with_context(|| format!("missing number `{key}` in {v}"))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+struct Side {
+    times_ms: Vec<f64>,
+    accuracy: Option<Value>,
+}
+
+fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
+    match flag(args, "--peer") {
+        Some("kiss-icp") => {}
+        other => bail!("--peer must be kiss-icp, got {other:?}"),
+    }
+    let data =
+        flag(args, "--data").map_or_else(|| root.join("../shared/data/kitti-00-first41"), PathBuf::from);
+    let reps: usize = flag(args, "--reps").map_or(Ok(3), str::parse).context("--reps")?;
+    let from = flag(args, "--from").unwrap_or("15");
+    if !data.join("velodyne").is_dir() {
+        bail!("{}: not a KITTI sequence folder (no velodyne/)", data.display());
+    }
+    let ssil = build_ssil(root)?;
+    let python = kiss_venv(root)?;
+    let peer = root.join("xtask/peers/kiss_icp_peer.py");
+    let out = root.join("target/bench-odometry");
+    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let gt = data.join("poses.txt");
+    let calib = data.join("calib.txt");
+
+    let mut rows = Vec::new();
+    for (variant, correction) in [("raw scans", false), ("0.205° vertical correction", true)] {
+        let (mut ours, mut kiss) = (
+            Side {
+                times_ms: vec![],
+                accuracy: None,
+            },
+            Side {
+                times_ms: vec![],
+                accuracy: None,
+            },
+        );
+        for rep in 0..reps {
+            // Interleaved, so both sides see the same machine load.
+            let (poses, stats) = (
+                out.join(format!("ours-{correction}-{rep}.txt")),
+                out.join(format!("ours-{correction}-{rep}.json")),
+            );
+            let mut cmd = Command::new(&ssil);
+            cmd.env("RAYON_NUM_THREADS", "2")
+                .args(["odometry", "--dataset", "kitti", "--root"])
+                .arg(&data)
+                .arg("--out")
+                .arg(&poses)
+                .arg("--stats")
+                .arg(&stats);
+            cmd.args([
+                "--kitti-vertical-correction",
+                if correction { "on" } else { "off" },
+            ]);
+            run(&mut cmd)?;
+            ours.times_ms.push(num(&read_json(&stats)?, "median_time_ms")?);
+            let (kposes, kstats) = (
+                out.join(format!("kiss-{correction}-{rep}.txt")),
+                out.join(format!("kiss-{correction}-{rep}.json")),
+            );
+            run(Command::new(&python)
+                .arg(&peer)
+                .arg(&data)
+                .arg(&kposes)
+                .arg(&kstats)
+                .args([
+                    "--threads",
+                    "2",
+                    "--deskew",
+                    "off",
+                    "--kitti-correction",
+                    if correction { "on" } else { "off" },
+                ]))?;
+            kiss.times_ms.push(num(&read_json(&kstats)?, "median_time_ms")?);
+            if rep == 0 {
+                for (side, p) in [(&mut ours, &poses), (&mut kiss, &kposes)] {
+                    let o = Command::new(&ssil)
+                        .args(["odometry-eval", "--estimate"])
+                        .arg(p)
+                        .arg("--reference")
+                        .arg(&gt)
+                        .arg("--calib")
+                        .arg(&calib)
+                        .args(["--from", from])
+                        .output()
+                        .context("ssil odometry-eval")?;
+                    if !o.status.success() {
+                        bail!("odometry-eval failed: {}", String::from_utf8_lossy(&o.stderr));
+                    }
+                    side.accuracy = Some(serde_json::from_slice(&o.stdout).context("odometry-eval output")?);
+                }
+            }
+        }
+        rows.push((variant, ours, kiss));
+    }
+
+    let mut table = format!(
+        "LiDAR odometry on {} ({} reps, 2 threads each; deskew off on both sides: KITTI scans are motion-compensated)\n\
+         accuracy against ground truth in the velodyne frame (Tr), from frame {from} on\n\n\
+         | scans | side | median ms/scan | ours/KISS | RPE t (m/step) | RPE rot (deg/step) | RPE yaw (deg/step) | drift (%) |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        data.display(),
+        reps
+    );
+    for (variant, ours, kiss) in &rows {
+        let (mo, mk) = (median(ours.times_ms.clone()), median(kiss.times_ms.clone()));
+        for (name, side, ratio) in [
+            ("ours (point-to-plane)", ours, format!("{:.2}", mo / mk)),
+            ("KISS-ICP 1.x", kiss, String::new()),
+        ] {
+            let a = side.accuracy.as_ref().context("no accuracy")?;
+            table.push_str(&format!(
+                "| {variant} | {name} | {:.1} | {ratio} | {:.4} | {:.4} | {:.4} | {:.3} |\n",
+                median(side.times_ms.clone()),
+                num(a, "rpe_translation_m")?,
+                num(a, "rpe_rotation_deg")?,
+                num(a, "rpe_yaw_deg")?,
+                num(a, "drift_percent")?,
+            ));
+        }
+    }
+    std::fs::write(out.join("report.md"), &table)
+        .with_context(|| format!("{}: cannot write", out.display()))?;
+    #[allow(clippy::print_stdout)]
+    {
+        print!("{table}");
+    }
+    Ok(())
+}
