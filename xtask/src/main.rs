@@ -20,6 +20,8 @@ tasks:
   bench odometry --peer kiss-icp [--data DIR] [--reps N]
                         our LiDAR odometry against KISS-ICP (PyPI, venv under target/) on the
                         same KITTI scans, 2 threads each: median time per scan, ratio, accuracy
+  interop               check with the Python `mcap` + `mcap-ros2-support` readers (venv under
+                        target/) that bags written by dataset-mcap decode there
   ci                    run what CI runs (.ci/run)
 ";
 
@@ -29,6 +31,7 @@ fn main() -> anyhow::Result<()> {
     match args.first().map(String::as_str) {
         Some("pipeline") => pipeline(&root, &args[1..]),
         Some("realdata") => realdata(&root, args.get(1).map(PathBuf::from)),
+        Some("interop") => interop(&root),
         Some("bench") => bench::run_bench(&root, &args[1..]),
         Some("ci") => run(Command::new("bash").arg(root.join(".ci/run")).current_dir(&root)),
         Some("-h" | "--help") | None => {
@@ -85,6 +88,44 @@ fn pipeline(root: &Path, rest: &[String]) -> anyhow::Result<()> {
         .args(rest))
 }
 
+/// Our MCAP bags, decoded by the Python peers.
+fn interop(root: &Path) -> anyhow::Result<()> {
+    let venv = root.join("target/venv-mcap");
+    let python = venv.join("bin/python");
+    let ok = python.is_file()
+        && Command::new(&python)
+            .args(["-c", "import mcap, mcap_ros2"])
+            .status()
+            .is_ok_and(|s| s.success());
+    if !ok {
+        say("creating target/venv-mcap with mcap and mcap-ros2-support from PyPI");
+        run(Command::new("python3").args(["-m", "venv"]).arg(&venv))?;
+        run(Command::new(venv.join("bin/pip")).args([
+            "install",
+            "--quiet",
+            "mcap==1.6.0",
+            "mcap-ros2-support==0.6.0",
+        ]))?;
+    }
+    let out = root.join("target/interop-mcap");
+    run(cargo()
+        .current_dir(root)
+        .args([
+            "run",
+            "--release",
+            "--quiet",
+            "-p",
+            "dataset-mcap",
+            "--example",
+            "interop_bag",
+            "--",
+        ])
+        .arg(&out))?;
+    run(Command::new(&python)
+        .arg(root.join("crates/dataset-mcap/peers/check_mcap.py"))
+        .arg(out.join("expected.json")))
+}
+
 /// Real-data checks: each one that finds its data runs, the others say what they skipped.
 fn realdata(root: &Path, dir: Option<PathBuf>) -> anyhow::Result<()> {
     let dir = dir.unwrap_or_else(|| root.join("../shared/data"));
@@ -121,10 +162,132 @@ fn realdata(root: &Path, dir: Option<PathBuf>) -> anyhow::Result<()> {
     } else {
         say(&format!("skip: {} has no poses.txt", kitti.display()));
     }
+    if kitti.join("velodyne/000000.bin").is_file() {
+        let v = inspect(&ssil, &kitti.join("velodyne/000000.bin"))?;
+        expect(&v, "points", 124_668, "KITTI 00 scan 0")?;
+        // h1 on the real scans, judged from frame 15 on (the ground truth of 0–14 is off).
+        let poses = out.join("kitti-00-first41-odometry.txt");
+        run(Command::new(&ssil)
+            .args(["odometry", "--dataset", "kitti", "--root"])
+            .arg(&kitti)
+            .arg("--out")
+            .arg(&poses))?;
+        let o = Command::new(&ssil)
+            .args(["odometry-eval", "--estimate"])
+            .arg(&poses)
+            .arg("--reference")
+            .arg(kitti.join("poses.txt"))
+            .arg("--calib")
+            .arg(kitti.join("calib.txt"))
+            .args(["--from", "15"])
+            .output()
+            .context("ssil odometry-eval")?;
+        let acc: serde_json::Value = serde_json::from_slice(&o.stdout).context("odometry-eval output")?;
+        say(&format!("kitti-00-first41 odometry: {acc}"));
+        let (t, d) = (acc["rpe_translation_m"].as_f64(), acc["drift_percent"].as_f64());
+        if !(t.is_some_and(|t| t < 0.04) && d.is_some_and(|d| d < 2.5)) {
+            bail!("kitti-00-first41 odometry worse than expected (RPE < 0.04 m/step, drift < 2.5 %): {acc}");
+        }
+        ran += 2;
+    }
+    let nusc = dir.join("nuscenes-sample");
+    if nusc.is_dir() {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(&nusc)
+            .with_context(|| format!("{}: cannot list", nusc.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
+        entries.sort();
+        for path in entries {
+            let name = path.to_string_lossy().into_owned();
+            if name.ends_with(".pcd.bin") {
+                let v = inspect(&ssil, &path)?;
+                expect(&v, "points", 34_688, &name)?;
+                let ring = &v["ring"];
+                if ring["min"] != 0 || ring["max"] != 31 || ring["distinct"] != 32 {
+                    bail!("{name}: rings {ring}, expected 0..=31, all 32 present");
+                }
+                ran += 1;
+            } else if name.ends_with(".jpg") {
+                let v = inspect(&ssil, &path)?;
+                expect(&v, "width", 1600, &name)?;
+                expect(&v, "height", 900, &name)?;
+                ran += 1;
+            }
+        }
+    }
+    let mcap = dir.join("mcap");
+    if mcap.is_dir() {
+        for (file, topic, count) in [
+            ("compressed.mcap", "/tf", 774),
+            ("uncompressed.mcap", "/diagnostics", 52),
+            ("nav2_turtlebot.mcap", "/odom", 2639),
+            ("nav2_turtlebot.mcap", "/amcl_pose", 135),
+        ] {
+            let v = inspect(&ssil, &mcap.join(file))?;
+            let got = v["topics"][topic]["messages"].as_u64();
+            if got != Some(count) {
+                bail!("{file}: {topic} has {got:?} messages, expected {count}");
+            }
+            say(&format!("{file}: {topic} = {count} messages as expected"));
+            ran += 1;
+        }
+        let o = Command::new(&ssil)
+            .arg("inspect")
+            .arg(mcap.join("chunk_not_closed.mcap"))
+            .output()?;
+        let err = String::from_utf8_lossy(&o.stderr);
+        if o.status.code() != Some(1) || !err.contains("truncated") {
+            bail!(
+                "chunk_not_closed.mcap must fail cleanly with a truncation error, got {:?}: {err}",
+                o.status
+            );
+        }
+        say(&format!("chunk_not_closed.mcap: {}", err.trim()));
+        // The reader's own deeper checks (time ranges, /tf = /odom poses, static chains).
+        run(cargo()
+            .current_dir(root)
+            .args([
+                "run",
+                "--release",
+                "--quiet",
+                "-p",
+                "dataset-mcap",
+                "--example",
+                "realdata",
+                "--",
+            ])
+            .arg(&mcap))?;
+        ran += 2;
+    }
     if ran == 0 {
         bail!("{}: none of the known real-data sets found", dir.display());
     }
     say(&format!("realdata: {ran} check(s) passed"));
+    Ok(())
+}
+
+fn inspect(ssil: &Path, file: &Path) -> anyhow::Result<serde_json::Value> {
+    let o = Command::new(ssil)
+        .arg("inspect")
+        .arg(file)
+        .output()
+        .context("ssil inspect")?;
+    if !o.status.success() {
+        bail!(
+            "ssil inspect {}: {}",
+            file.display(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        );
+    }
+    serde_json::from_slice(&o.stdout).context("ssil inspect output")
+}
+
+fn expect(v: &serde_json::Value, key: &str, want: u64, what: &str) -> anyhow::Result<()> {
+    let got = v[key].as_u64();
+    if got != Some(want) {
+        bail!("{what}: {key} = {got:?}, expected {want}");
+    }
+    say(&format!("{what}: {key} = {want} as expected"));
     Ok(())
 }
 

@@ -11,7 +11,9 @@
 //! de-skewing or filtering. Every function takes and returns values.
 
 mod frame;
+mod instruction;
 mod scan;
 
 pub use frame::{BoxError, CameraImage, DrivingDataset, Frame, Instruction, SceneInfo};
+pub use instruction::{FutureInstruction, InstructionError, InstructionRule};
 pub use scan::{Column, LidarScan, ScanError};

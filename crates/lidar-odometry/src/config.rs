@@ -107,7 +107,8 @@ impl OdometryConfig {
     /// A message naming the setting that is out of its domain.
     pub fn validate(&self) -> Result<(), String> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        if !pos(self.max_range_m) || !(self.min_range_m >= 0.0 && self.min_range_m < self.max_range_m) {
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        if !(pos(self.max_range_m) && nonneg(self.min_range_m) && self.min_range_m < self.max_range_m) {
             return Err(format!(
                 "need 0 <= min_range_m ({}) < max_range_m ({})",
                 self.min_range_m, self.max_range_m
@@ -125,22 +126,22 @@ impl OdometryConfig {
         if self.max_points_per_voxel == 0 {
             return Err("max_points_per_voxel must be at least 1".into());
         }
-        if !pos(self.initial_threshold_m) || !(self.min_motion_m >= 0.0) {
+        if !pos(self.initial_threshold_m) || !nonneg(self.min_motion_m) {
             return Err("initial_threshold_m must be positive and min_motion_m non-negative".into());
         }
-        if !(self.point_weight >= 0.0 && self.point_weight.is_finite()) {
+        if !nonneg(self.point_weight) {
             return Err("point_weight must be a finite number ≥ 0".into());
         }
-        if !(self.kernel_floor_m > 0.0) {
+        if self.kernel_floor_m.is_nan() || self.kernel_floor_m <= 0.0 {
             return Err("kernel_floor_m must be positive (infinity disables annealing)".into());
         }
         if self.max_iterations == 0 || !pos(self.convergence) {
             return Err("max_iterations must be ≥ 1 and convergence positive".into());
         }
-        if let DeskewMode::Auto { sweep_period_s } = self.deskew {
-            if !pos(sweep_period_s) {
-                return Err(format!("sweep_period_s must be positive, got {sweep_period_s}"));
-            }
+        if let DeskewMode::Auto { sweep_period_s } = self.deskew
+            && !pos(sweep_period_s)
+        {
+            return Err(format!("sweep_period_s must be positive, got {sweep_period_s}"));
         }
         Ok(())
     }

@@ -5,6 +5,7 @@
 //! This crate is the only place that prints, installs a tracing subscriber or uses `anyhow`.
 
 mod fsio;
+mod inspect_cmd;
 mod label_cmd;
 mod labels_csv;
 mod odometry_cmd;
@@ -25,6 +26,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// What a reader makes of one file (LiDAR scan or image), as JSON.
+    Inspect(inspect_cmd::InspectArgs),
     /// Pseudo steering labels (h2) from a pose file.
     Label(label_cmd::LabelArgs),
     /// LiDAR odometry (h1): the pose of every sweep.
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Inspect(args) => inspect_cmd::run(&args),
         Command::Label(args) => label_cmd::run(&args),
         Command::Odometry(args) => odometry_cmd::run(&args),
         Command::OdometryEval(args) => odometry_cmd::run_eval(&args),

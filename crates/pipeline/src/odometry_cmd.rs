@@ -152,7 +152,7 @@ pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Resu
 
 /// A source of sweeps.
 enum Source {
-    Kitti(KittiSequence, bool),
+    Kitti(Box<KittiSequence>, bool),
     Pcd(PcdDir),
 }
 
@@ -160,7 +160,7 @@ impl Source {
     fn open(args: &OdometryArgs) -> anyhow::Result<Self> {
         Ok(match args.dataset {
             ScanDataset::Kitti => Self::Kitti(
-                KittiSequence::open(&args.root)?,
+                Box::new(KittiSequence::open(&args.root)?),
                 args.kitti_vertical_correction == OnOff::On,
             ),
             ScanDataset::PcdDir => {
