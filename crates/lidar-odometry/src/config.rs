@@ -48,6 +48,12 @@ pub struct OdometryConfig {
     pub kernel_floor_m: f64,
     /// Weight of point-to-point residuals on non-planar voxels in point-to-plane mode (0.3 in the default preset).
     pub point_weight: f64,
+    /// Register against a coarse map (4 voxels wide) first while the motion is uncertain by more
+    /// than two voxels (KISS-ICP: no).
+    pub coarse_stage: bool,
+    /// For the second sweep, which has no velocity estimate, try starting points every metre up
+    /// to this far ahead (metres; 0 = off, KISS-ICP).
+    pub forward_search_m: f64,
     /// Gauss–Newton iteration cap (500).
     pub max_iterations: usize,
     /// Convergence when the update's norm falls below this (1e-4).
@@ -79,6 +85,8 @@ impl OdometryConfig {
             min_motion_m: 0.1,
             kernel_floor_m: f64::INFINITY,
             point_weight: 1.0,
+            coarse_stage: false,
+            forward_search_m: 0.0,
             max_iterations: 500,
             convergence: 1e-4,
             residual: Residual::PointToPoint,
@@ -97,6 +105,8 @@ impl OdometryConfig {
             source_downsample_factor: 1.0,
             kernel_floor_m: 0.5,
             point_weight: 0.3,
+            coarse_stage: true,
+            forward_search_m: 6.0,
             ..Self::kiss_icp()
         }
     }
@@ -128,6 +138,12 @@ impl OdometryConfig {
         }
         if !pos(self.initial_threshold_m) || !nonneg(self.min_motion_m) {
             return Err("initial_threshold_m must be positive and min_motion_m non-negative".into());
+        }
+        if !nonneg(self.forward_search_m) || self.forward_search_m > 50.0 {
+            return Err(format!(
+                "forward_search_m must be in [0, 50], got {}",
+                self.forward_search_m
+            ));
         }
         if !nonneg(self.point_weight) {
             return Err("point_weight must be a finite number ≥ 0".into());

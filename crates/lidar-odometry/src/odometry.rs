@@ -53,6 +53,7 @@ pub struct FrameResult {
 pub struct Odometry {
     config: OdometryConfig,
     map: VoxelMap,
+    coarse_map: VoxelMap,
     threshold: AdaptiveThreshold,
     last_pose: Pose,
     last_delta: Pose,
@@ -69,6 +70,7 @@ impl Odometry {
         config.validate().map_err(OdometryError::InvalidConfig)?;
         Ok(Self {
             map: VoxelMap::new(config.voxel_size_m, config.max_points_per_voxel),
+            coarse_map: VoxelMap::new(4.0 * config.voxel_size_m, config.max_points_per_voxel),
             threshold: AdaptiveThreshold::new(
                 config.initial_threshold_m,
                 config.min_motion_m,
@@ -86,6 +88,44 @@ impl Odometry {
     #[must_use]
     pub fn map(&self) -> &VoxelMap {
         &self.map
+    }
+
+    /// The second sweep has no velocity estimate: a vehicle moves forward, so try starting points
+    /// every metre up to `forward_search_m` ahead, refine each briefly, and keep the one with the
+    /// most correspondences within 0.3 m. Without it a zero-motion guess locks onto the ground
+    /// and the walls along the road when the first step is metres long (2 Hz keyframes).
+    fn forward_search(&self, source: &[Point], guess: &Pose, axes: spatial::AxisConvention) -> Pose {
+        let forward = axes.to_from(spatial::AxisConvention::Ssil).inverse() * Point::y();
+        let cfg = &self.config;
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // small positive count
+        let steps = cfg.forward_search_m.floor() as usize;
+        let params = RegistrationParams {
+            max_correspondence_m: 2.0 * cfg.voxel_size_m,
+            kernel_scale: cfg.voxel_size_m,
+            kernel_floor: cfg.voxel_size_m,
+            point_weight: cfg.point_weight,
+            residual: cfg.residual,
+            max_iterations: 15,
+            convergence: cfg.convergence,
+        };
+        let inlier_radius = 0.3 * cfg.voxel_size_m;
+        (0..=steps)
+            .map(|k| {
+                let start = guess
+                    * Pose::from_parts((forward * k as f64).into(), nalgebra::UnitQuaternion::identity());
+                let refined = register(source, &self.map, &start, &params).map_from_sensor;
+                let inliers = source
+                    .iter()
+                    .filter(|p| {
+                        self.map
+                            .nearest(&(refined * nalgebra::Point3::from(**p)).coords, inlier_radius)
+                            .is_some()
+                    })
+                    .count();
+                (inliers, refined)
+            })
+            .max_by_key(|(inliers, _)| *inliers)
+            .map_or(*guess, |(_, pose)| pose)
     }
 
     /// Registers the next sweep.
@@ -120,7 +160,10 @@ impl Odometry {
         let map_points = voxel_downsample(&frame, cfg.map_downsample_factor * cfg.voxel_size_m);
         let source = voxel_downsample(&map_points, cfg.source_downsample_factor * cfg.voxel_size_m);
         let sigma = self.threshold.sigma_m();
-        let guess = self.last_pose * self.last_delta;
+        let mut guess = self.last_pose * self.last_delta;
+        if self.frames == 1 && cfg.forward_search_m > 0.0 && !self.map.is_empty() && !source.is_empty() {
+            guess = self.forward_search(&source, &guess, scan.axes());
+        }
         let mut result = FrameResult {
             first_from_sensor: guess,
             iterations: 0,
@@ -134,13 +177,37 @@ impl Odometry {
         if frame.is_empty() {
             result.warning = Some(FrameWarning::EmptyScan);
         } else if !self.map.is_empty() {
+            // While the motion is uncertain by more than two voxels (the first sweeps, or
+            // metre-scale steps between 2 Hz keyframes), a coarse map four voxels wide finds the
+            // basin first; the fine registration then starts from there with a one-voxel kernel.
+            let coarse =
+                cfg.coarse_stage && 3.0 * sigma > 2.0 * cfg.voxel_size_m && !self.coarse_map.is_empty();
+            let (start, start_kernel) = if coarse {
+                let coarse_reg = register(
+                    &voxel_downsample(&map_points, 2.0 * cfg.voxel_size_m),
+                    &self.coarse_map,
+                    &guess,
+                    &RegistrationParams {
+                        max_correspondence_m: 3.0 * sigma,
+                        kernel_scale: sigma.max(4.0 * cfg.voxel_size_m),
+                        kernel_floor: cfg.voxel_size_m,
+                        point_weight: cfg.point_weight,
+                        residual: cfg.residual,
+                        max_iterations: cfg.max_iterations,
+                        convergence: cfg.convergence,
+                    },
+                );
+                (coarse_reg.map_from_sensor, sigma.min(cfg.voxel_size_m))
+            } else {
+                (guess, sigma)
+            };
             let reg = register(
                 &source,
                 &self.map,
-                &guess,
+                &start,
                 &RegistrationParams {
                     max_correspondence_m: 3.0 * sigma,
-                    kernel_scale: sigma,
+                    kernel_scale: start_kernel,
                     kernel_floor: cfg.kernel_floor_m,
                     point_weight: cfg.point_weight,
                     residual: cfg.residual,
@@ -169,6 +236,11 @@ impl Odometry {
                 .map(|p| (pose * nalgebra::Point3::from(*p)).coords)
                 .collect();
             self.map.update(&world, &pose.translation.vector, cfg.max_range_m);
+            if cfg.coarse_stage {
+                let coarse_pts = voxel_downsample(&world, 2.0 * cfg.voxel_size_m);
+                self.coarse_map
+                    .update(&coarse_pts, &pose.translation.vector, cfg.max_range_m);
+            }
         }
         self.last_delta = self.last_pose.inverse() * pose;
         self.last_pose = pose;

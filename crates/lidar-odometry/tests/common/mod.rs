@@ -67,46 +67,58 @@ fn hit(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<f64> {
     }
 }
 
-/// A street: ground, two rows of buildings (15 m long, 4 m gaps, pillars), poles and parked cars.
+/// A street: ground, two rows of buildings of irregular length with gaps, pillars, poles and
+/// parked cars. Spacings follow a golden-ratio sequence, so the street repeats at no scale (a
+/// periodic street aliases any registration, as real arcades do).
 pub fn street() -> Vec<Shape> {
     let mut s = vec![Shape::Plane {
         n: Vector3::z(),
         d: -1.8,
     }];
-    for side in [-1.0, 1.0] {
+    let golden = |i: i32| (f64::from(i) * 0.618_033_988_75).fract();
+    for side in [-1.0_f64, 1.0] {
         let near = side * 9.0;
-        for k in -6i32..=6 {
-            let x0 = f64::from(k) * 19.0 + if side > 0.0 { 0.0 } else { 7.0 };
-            // A building block 15 m long, 12 m deep.
+        let mut x0 = -120.0 + if side > 0.0 { 0.0 } else { 5.0 };
+        let mut k = if side > 0.0 { 0 } else { 50 };
+        while x0 < 120.0 {
+            let length = 8.0 + 14.0 * golden(k);
+            let depth = 8.0 + 6.0 * golden(k + 7);
             let (y0, y1) = if side > 0.0 {
-                (near, near + 12.0)
+                (near, near + depth)
             } else {
-                (near - 12.0, near)
+                (near - depth, near)
             };
             s.push(Shape::Box {
                 min: Vector3::new(x0, y0, -1.8),
-                max: Vector3::new(x0 + 15.0, y1, 10.0),
+                max: Vector3::new(x0 + length, y1, 10.0),
             });
-            // Pillars along its front every 3 m.
-            for j in 0..5 {
-                let x = x0 + 1.0 + 3.0 * f64::from(j);
+            // Pillars along the front at irregular spacing.
+            let mut x = x0 + 0.5;
+            let mut j = k * 3;
+            while x < x0 + length - 1.0 {
                 let y = near - side * 0.5;
                 s.push(Shape::Box {
                     min: Vector3::new(x, y.min(near), -1.8),
                     max: Vector3::new(x + 0.6, y.max(near), 4.0),
                 });
+                x += 2.0 + 3.0 * golden(j);
+                j += 1;
             }
             s.push(Shape::Pole {
-                x: x0 + 9.0,
+                x: x0 + length * golden(k + 3),
                 y: side * 7.0,
                 r: 0.15,
                 z_max: 3.5,
             });
-            let xc = x0 + 3.0 + f64::from(k.rem_euclid(3));
-            s.push(Shape::Box {
-                min: Vector3::new(xc, side * 5.2 - 0.9, -1.8),
-                max: Vector3::new(xc + 4.2, side * 5.2 + 0.9, -0.3),
-            });
+            if golden(k + 11) > 0.4 {
+                let xc = x0 + length * golden(k + 5);
+                s.push(Shape::Box {
+                    min: Vector3::new(xc, side * 5.2 - 0.9, -1.8),
+                    max: Vector3::new(xc + 4.2, side * 5.2 + 0.9, -0.3),
+                });
+            }
+            x0 += length + 2.0 + 5.0 * golden(k + 13);
+            k += 1;
         }
     }
     s
