@@ -90,16 +90,14 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
 
     let mut rows = Vec::new();
     for (variant, correction) in [("raw scans", false), ("0.205° vertical correction", true)] {
-        let (mut ours, mut kiss) = (
-            Side {
-                times_ms: vec![],
-                accuracy: None,
-            },
-            Side {
-                times_ms: vec![],
-                accuracy: None,
-            },
-        );
+        let new_side = || Side {
+            times_ms: vec![],
+            accuracy: None,
+        };
+        let (mut ours, mut loam, mut kiss) = (new_side(), new_side(), new_side());
+        let loam_cfg = out.join("loam.toml");
+        std::fs::write(&loam_cfg, "preset = \"loam\"\n")
+            .with_context(|| format!("{}: cannot write", loam_cfg.display()))?;
         for rep in 0..reps {
             // Interleaved, so both sides see the same machine load.
             let (poses, stats) = (
@@ -120,6 +118,25 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
             ]);
             run(&mut cmd)?;
             ours.times_ms.push(num(&read_json(&stats)?, "median_time_ms")?);
+            let (lposes, lstats) = (
+                out.join(format!("loam-{correction}-{rep}.txt")),
+                out.join(format!("loam-{correction}-{rep}.json")),
+            );
+            run(Command::new(&ssil)
+                .env("RAYON_NUM_THREADS", "2")
+                .args(["odometry", "--dataset", "kitti", "--root"])
+                .arg(&data)
+                .arg("--out")
+                .arg(&lposes)
+                .arg("--stats")
+                .arg(&lstats)
+                .arg("--config")
+                .arg(&loam_cfg)
+                .args([
+                    "--kitti-vertical-correction",
+                    if correction { "on" } else { "off" },
+                ]))?;
+            loam.times_ms.push(num(&read_json(&lstats)?, "median_time_ms")?);
             let (kposes, kstats) = (
                 out.join(format!("kiss-{correction}-{rep}.txt")),
                 out.join(format!("kiss-{correction}-{rep}.json")),
@@ -139,7 +156,7 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
                 ]))?;
             kiss.times_ms.push(num(&read_json(&kstats)?, "median_time_ms")?);
             if rep == 0 {
-                for (side, p) in [(&mut ours, &poses), (&mut kiss, &kposes)] {
+                for (side, p) in [(&mut ours, &poses), (&mut loam, &lposes), (&mut kiss, &kposes)] {
                     let o = Command::new(&ssil)
                         .args(["odometry-eval", "--estimate"])
                         .arg(p)
@@ -157,7 +174,7 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
                 }
             }
         }
-        rows.push((variant, ours, kiss));
+        rows.push((variant, ours, loam, kiss));
     }
 
     let mut table = format!(
@@ -168,10 +185,12 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
         data.display(),
         reps
     );
-    for (variant, ours, kiss) in &rows {
-        let (mo, mk) = (median(ours.times_ms.clone()), median(kiss.times_ms.clone()));
+    for (variant, ours, loam, kiss) in &rows {
+        let mk = median(kiss.times_ms.clone());
+        let ratio = |s: &Side| format!("{:.2}", median(s.times_ms.clone()) / mk);
         for (name, side, ratio) in [
-            ("ours (point-to-plane)", ours, format!("{:.2}", mo / mk)),
+            ("ours, point-to-plane (default)", ours, ratio(ours)),
+            ("ours, LOAM features", loam, ratio(loam)),
             ("KISS-ICP 1.x", kiss, String::new()),
         ] {
             let a = side.accuracy.as_ref().context("no accuracy")?;

@@ -89,7 +89,7 @@ pub enum A2d2Error {
         /// The id.
         id: i64,
     },
-    /// The points are not a valid [`dataset::LidarScan`] (e.g. NaN).
+    /// The points are not a valid [`dataset::LidarScan`](::dataset::LidarScan) (e.g. NaN).
     #[error("{0}")]
     Scan(#[from] dataset::ScanError),
     /// An image that does not decode.

@@ -1,5 +1,5 @@
 //! Reader for A2D2 (the Audi Autonomous Driving Dataset), sensor-fusion `camera_lidar` set,
-//! emitting [`dataset::Frame`]s through [`dataset::DrivingDataset`].
+//! emitting [`dataset::Frame`](::dataset::Frame)s through [`dataset::DrivingDataset`](::dataset::DrivingDataset).
 //!
 //! What it does:
 //! - [`parse_npy`]: NPY 1.0 / 2.0 / 3.0 arrays (the header length is read, never assumed) of
@@ -16,9 +16,9 @@
 //!   `cam_tstamp` (the shared master clock) and converted to SSIL (steering positive = right,
 //!   radians; m/s);
 //! - [`DeadReckoning`]: the planar track from speed and yaw rate, from which
-//!   [`dataset::InstructionRule`] (VAD's rule) gives each frame's instruction;
+//!   [`dataset::InstructionRule`](::dataset::InstructionRule) (VAD's rule) gives each frame's instruction;
 //! - [`A2d2Dataset`]: the drives of a local copy, with missing files and signals reported as
-//!   [`dataset::SceneInfo`] warnings and typed errors from `frame()`.
+//!   [`dataset::SceneInfo`](::dataset::SceneInfo) warnings and typed errors from `frame()`.
 //!
 //! What it does not do: no semantic-set layout (`camera_lidar_semantic*`, whose npz key set
 //! [`parse_npz`] nevertheless reads), no labels or boxes, no undistortion or projection, no

@@ -83,7 +83,7 @@ pub enum NuscenesError {
         /// The value read.
         value: f32,
     },
-    /// The points are not a valid [`dataset::LidarScan`] (e.g. NaN).
+    /// The points are not a valid [`dataset::LidarScan`](::dataset::LidarScan) (e.g. NaN).
     #[error("{0}")]
     Scan(#[from] dataset::ScanError),
     /// An image that does not decode.

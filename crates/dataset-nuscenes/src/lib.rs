@@ -1,5 +1,5 @@
 //! Reader for nuScenes (Caesar et al., CVPR 2020) and its CAN bus expansion, emitting
-//! [`dataset::Frame`]s through [`dataset::DrivingDataset`].
+//! [`dataset::Frame`](::dataset::Frame)s through [`dataset::DrivingDataset`](::dataset::DrivingDataset).
 //!
 //! What it does:
 //! - [`NuscenesTables`]: the JSON tables `scene`, `sample`, `sample_data`, `ego_pose`,
@@ -14,8 +14,8 @@
 //!   the transform chain sensor → ego → global in SSIL axes, the measured steering converted to
 //!   SSIL's sign (positive = right; nuScenes is positive-left radians) and interpolated at the
 //!   frame's time within [`CanConfig`]'s tolerances, the speed, and the VAD instruction from
-//!   the future trajectory ([`dataset::InstructionRule`]). Scenes without CAN data get
-//!   `steering = None` and a [`dataset::SceneInfo`] warning.
+//!   the future trajectory ([`dataset::InstructionRule`](::dataset::InstructionRule)). Scenes without CAN data get
+//!   `steering = None` and a [`dataset::SceneInfo`](::dataset::SceneInfo) warning.
 //!
 //! What it does not do: no annotations (boxes, instances, maps, lidarseg), no radar or other
 //! cameras than CAM_FRONT, no other CAN messages (`ms_imu`, `zoe_*`, `route`), no multi-sweep

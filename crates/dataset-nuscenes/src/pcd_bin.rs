@@ -19,7 +19,7 @@ fn f32_at(chunk: &[u8], i: usize) -> f32 {
 /// The points are in the LIDAR_TOP frame, whose axes are about SSIL's (x right, y forward,
 /// z up; datasets.md §1), so the scan is tagged [`AxisConvention::Ssil`]. The exact relation to
 /// the vehicle is the calibrated extrinsic, which [`crate::NuscenesDataset`] puts in
-/// [`dataset::Frame::vehicle_from_lidar`]. The scan has no timestamp; the dataset adds the
+/// [`dataset::Frame::vehicle_from_lidar`](::dataset::Frame::vehicle_from_lidar). The scan has no timestamp; the dataset adds the
 /// `sample_data` one.
 ///
 /// # Errors

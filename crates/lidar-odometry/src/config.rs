@@ -8,6 +8,9 @@ pub enum Residual {
     /// Point to the plane of the nearest map point's voxel (its normal from the voxel's points);
     /// point-to-point where that voxel is not planar. Same kernel.
     PointToPlane,
+    /// A-LOAM: edge and plane features per ring, point-to-line and point-to-plane against
+    /// feature maps, Huber 0.1 (methods.md §A).
+    LoamFeatures,
 }
 
 /// How sweeps are motion-compensated.
@@ -54,6 +57,9 @@ pub struct OdometryConfig {
     /// For the second sweep, which has no velocity estimate, try starting points every metre up
     /// to this far ahead (metres; 0 = off, KISS-ICP).
     pub forward_search_m: f64,
+    /// LOAM: beams of the sensor, for rings from elevation when a scan has no ring column
+    /// (16, 32 or 64).
+    pub loam_beams: u16,
     /// Gauss–Newton iteration cap (500).
     pub max_iterations: usize,
     /// Convergence when the update's norm falls below this (1e-4).
@@ -87,6 +93,7 @@ impl OdometryConfig {
             point_weight: 1.0,
             coarse_stage: false,
             forward_search_m: 0.0,
+            loam_beams: 64,
             max_iterations: 500,
             convergence: 1e-4,
             residual: Residual::PointToPoint,
@@ -107,6 +114,17 @@ impl OdometryConfig {
             point_weight: 0.3,
             coarse_stage: true,
             forward_search_m: 6.0,
+            ..Self::kiss_icp()
+        }
+    }
+
+    /// A-LOAM's scan-to-map feature odometry: edge map 0.4 m, plane map 0.8 m (the HDL-64
+    /// settings), Huber 0.1, correspondences re-associated every iteration.
+    #[must_use]
+    pub fn loam() -> Self {
+        Self {
+            residual: Residual::LoamFeatures,
+            max_iterations: 30,
             ..Self::kiss_icp()
         }
     }
@@ -143,6 +161,12 @@ impl OdometryConfig {
             return Err(format!(
                 "forward_search_m must be in [0, 50], got {}",
                 self.forward_search_m
+            ));
+        }
+        if ![16, 32, 64].contains(&self.loam_beams) {
+            return Err(format!(
+                "loam_beams must be 16, 32 or 64, got {}",
+                self.loam_beams
             ));
         }
         if !nonneg(self.point_weight) {

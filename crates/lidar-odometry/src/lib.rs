@@ -6,9 +6,10 @@
 //! (correspondence distance from the observed model error), [`registration`] (robust Gauss–Newton
 //! on SE(3)), and [`Odometry`], the per-sweep pipeline that ties them together.
 //!
-//! Two residuals are available ([`Residual`]): KISS-ICP's point-to-point with a Geman–McClure
-//! kernel, and point-to-plane against per-voxel normals, which falls back to point-to-point where
-//! a voxel is not planar. Every frame returns a [`FrameResult`] with its pose, the iteration
+//! Three residuals are available ([`Residual`]): KISS-ICP's point-to-point with a Geman–McClure
+//! kernel; point-to-plane against per-voxel normals, which falls back to a down-weighted
+//! point-to-point where a voxel is not planar (the default, chosen by measurement: see
+//! ARCHITECTURE.md); and A-LOAM's edge/plane features ([`loam`]), the paper's choice. Every frame returns a [`FrameResult`] with its pose, the iteration
 //! count, whether registration converged, and a [`Degeneracy`] measure — the smallest
 //! eigenvalues of the point-to-plane normal matrix along translation and rotation — so labels can
 //! be flagged where the scene is feature-poor (the paper's first limitation).
@@ -20,6 +21,7 @@
 mod adaptive_threshold;
 mod config;
 pub mod deskew;
+pub mod loam;
 mod odometry;
 pub mod preprocess;
 pub mod registration;

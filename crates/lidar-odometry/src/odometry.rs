@@ -4,8 +4,9 @@ use dataset::LidarScan;
 use spatial::{Pose, Timestamp};
 
 use crate::adaptive_threshold::AdaptiveThreshold;
-use crate::config::{DeskewMode, OdometryConfig};
+use crate::config::{DeskewMode, OdometryConfig, Residual};
 use crate::deskew::{azimuth_times, deskew};
+use crate::loam;
 use crate::preprocess::{crop, voxel_downsample};
 use crate::registration::{Degeneracy, RegistrationParams, register};
 use crate::{Point, VoxelMap};
@@ -54,6 +55,8 @@ pub struct Odometry {
     config: OdometryConfig,
     map: VoxelMap,
     coarse_map: VoxelMap,
+    edge_map: VoxelMap,
+    plane_map: VoxelMap,
     threshold: AdaptiveThreshold,
     last_pose: Pose,
     last_delta: Pose,
@@ -71,6 +74,9 @@ impl Odometry {
         Ok(Self {
             map: VoxelMap::new(config.voxel_size_m, config.max_points_per_voxel),
             coarse_map: VoxelMap::new(4.0 * config.voxel_size_m, config.max_points_per_voxel),
+            // A-LOAM's HDL-64 map resolutions: edges 0.4 m, planes 0.8 m (one point per cell).
+            edge_map: VoxelMap::points_only(0.4, 1),
+            plane_map: VoxelMap::points_only(0.8, 1),
             threshold: AdaptiveThreshold::new(
                 config.initial_threshold_m,
                 config.min_motion_m,
@@ -128,6 +134,91 @@ impl Odometry {
             .map_or(*guess, |(_, pose)| pose)
     }
 
+    /// The LOAM-style path: features per ring, scan-to-map against edge and plane maps.
+    fn register_loam(&mut self, points: &[Point], scan: &LidarScan) -> FrameResult {
+        let cfg = &self.config;
+        let (lo, hi) = (
+            cfg.min_range_m * cfg.min_range_m,
+            cfg.max_range_m * cfg.max_range_m,
+        );
+        let mut kept = Vec::with_capacity(points.len());
+        let mut rings = Vec::with_capacity(points.len());
+        for (i, p) in points.iter().enumerate() {
+            let r2 = p.norm_squared();
+            if r2 <= lo || r2 >= hi {
+                continue;
+            }
+            let ring = match scan.ring() {
+                Some(r) => Some(r[i]),
+                None => loam::ring_from_elevation(p, cfg.loam_beams),
+            };
+            if let Some(ring) = ring {
+                kept.push(*p);
+                rings.push(ring);
+            }
+        }
+        let features = loam::extract_features(&kept, &rings);
+        let features = loam::Features {
+            edges: voxel_downsample(&features.edges, 0.4),
+            planes: voxel_downsample(&features.planes, 0.8),
+        };
+        let guess = self.last_pose * self.last_delta;
+        let mut result = FrameResult {
+            first_from_sensor: guess,
+            iterations: 0,
+            converged: self.frames == 0,
+            degeneracy: Degeneracy::default(),
+            source_points: features.edges.len() + features.planes.len(),
+            correspondences: 0,
+            sigma_m: self.threshold.sigma_m(),
+            warning: None,
+        };
+        if kept.is_empty() {
+            result.warning = Some(FrameWarning::EmptyScan);
+        } else if !self.edge_map.is_empty() {
+            let reg = loam::register_features(
+                &features,
+                &loam::FeatureTree::new(&self.edge_map.points()),
+                &loam::FeatureTree::new(&self.plane_map.points()),
+                &guess,
+                cfg.max_iterations,
+                cfg.convergence,
+            );
+            if reg.correspondences < 10 {
+                result.warning = Some(FrameWarning::TooFewCorrespondences);
+            }
+            result.first_from_sensor = reg.map_from_sensor;
+            result.iterations = reg.iterations;
+            result.converged = reg.converged;
+            result.degeneracy = reg.degeneracy;
+            result.correspondences = reg.correspondences;
+            self.threshold.update(&(guess.inverse() * reg.map_from_sensor));
+        }
+        result.first_from_sensor.rotation =
+            nalgebra::UnitQuaternion::new_normalize(result.first_from_sensor.rotation.into_inner());
+        let pose = result.first_from_sensor;
+        let to_world = |v: &[Point]| -> Vec<Point> {
+            v.iter()
+                .map(|p| (pose * nalgebra::Point3::from(*p)).coords)
+                .collect()
+        };
+        self.edge_map.update(
+            &to_world(&features.edges),
+            &pose.translation.vector,
+            cfg.max_range_m,
+        );
+        self.plane_map.update(
+            &to_world(&features.planes),
+            &pose.translation.vector,
+            cfg.max_range_m,
+        );
+        self.last_delta = self.last_pose.inverse() * pose;
+        self.last_pose = pose;
+        self.last_timestamp = scan.timestamp().or(self.last_timestamp);
+        self.frames += 1;
+        result
+    }
+
     /// Registers the next sweep.
     pub fn register(&mut self, scan: &LidarScan) -> FrameResult {
         let points: Vec<Point> = scan
@@ -155,6 +246,9 @@ impl Odometry {
                 )
             }
         };
+        if self.config.residual == Residual::LoamFeatures {
+            return self.register_loam(&points, scan);
+        }
         let cfg = &self.config;
         let frame = crop(&points, cfg.min_range_m, cfg.max_range_m);
         let map_points = voxel_downsample(&frame, cfg.map_downsample_factor * cfg.voxel_size_m);

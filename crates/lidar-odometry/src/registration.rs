@@ -219,7 +219,7 @@ pub fn register(source: &[Point], map: &VoxelMap, guess: &Pose, params: &Registr
     result
 }
 
-fn degeneracy(h_plane: &Matrix6<f64>, n: usize) -> Degeneracy {
+pub(crate) fn degeneracy(h_plane: &Matrix6<f64>, n: usize) -> Degeneracy {
     if n == 0 {
         return Degeneracy::default();
     }

@@ -35,6 +35,8 @@ pub struct VoxelMap {
     voxels: FxHashMap<[i32; 3], Voxel>,
     /// `offsets[r - 1]`: neighbour offsets within r voxels, nearest first.
     offsets: Vec<Vec<[i32; 3]>>,
+    /// Whether to estimate per-voxel normals on update.
+    normals: bool,
 }
 
 /// Largest neighbourhood searched, in voxels each way: 7³ voxels, used only while the
@@ -67,7 +69,27 @@ impl VoxelMap {
             min_spacing_sq: voxel_size_m * voxel_size_m / max_points_per_voxel as f64,
             voxels: FxHashMap::default(),
             offsets: (1..=MAX_RING).map(neighbour_offsets).collect(),
+            normals: true,
         }
+    }
+
+    /// A map that only stores points (no normals), e.g. for LOAM feature maps.
+    #[must_use]
+    pub fn points_only(voxel_size_m: f64, max_points_per_voxel: usize) -> Self {
+        Self {
+            normals: false,
+            ..Self::new(voxel_size_m, max_points_per_voxel)
+        }
+    }
+
+    /// All stored points, in a deterministic order (sorted by voxel).
+    #[must_use]
+    pub fn points(&self) -> Vec<Point> {
+        let mut keys: Vec<&[i32; 3]> = self.voxels.keys().collect();
+        keys.sort_unstable();
+        keys.iter()
+            .flat_map(|k| self.voxels[*k].points.iter().copied())
+            .collect()
     }
 
     /// Whether the map holds no points.
@@ -111,6 +133,9 @@ impl VoxelMap {
         let max_sq = max_distance_m * max_distance_m;
         self.voxels
             .retain(|_, v| (v.points[0] - origin).norm_squared() < max_sq);
+        if !self.normals {
+            return;
+        }
         let dirty: Vec<[i32; 3]> = self
             .voxels
             .iter()

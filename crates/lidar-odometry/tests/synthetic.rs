@@ -210,3 +210,38 @@ fn metre_scale_steps_as_in_nuscenes_keyframes_are_tracked() {
     let r = kiss.register(&scan(&world, &(start * step), 32, 1024));
     assert!(error(&step, &r.first_from_sensor).0 > 1.0);
 }
+
+#[test]
+fn the_loam_feature_variant_tracks_the_curved_sequence() {
+    let cfg = OdometryConfig {
+        deskew: lidar_odometry::DeskewMode::Off,
+        ..OdometryConfig::loam()
+    };
+    assert_eq!(cfg.residual, Residual::LoamFeatures);
+    let mut odom = Odometry::new(cfg).unwrap();
+    let world = street();
+    let start = Pose::translation(-10.0, 0.0, 0.0);
+    let step = Pose::from_parts(
+        Translation3::new(
+            40.0 * (1.0f64 / 40.0).sin(),
+            40.0 * (1.0 - (1.0f64 / 40.0).cos()),
+            0.0,
+        ),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0 / 40.0),
+    );
+    let mut truth = Pose::identity();
+    let mut worst: (f64, f64) = (0.0, 0.0);
+    for i in 0..12 {
+        let r = odom.register(&scan(&world, &(start * truth), 64, 1024));
+        let (dt, dr) = error(&truth, &r.first_from_sensor);
+        worst = (worst.0.max(dt), worst.1.max(dr));
+        assert!(i == 0 || r.correspondences > 100, "sweep {i}: {r:?}");
+        truth *= step;
+    }
+    assert!(
+        worst.0 < 0.1 && worst.1 < 0.2,
+        "worst error {:.4} m, {:.4} deg",
+        worst.0,
+        worst.1
+    );
+}

@@ -49,7 +49,7 @@ pub struct OdometryArgs {
     /// Output format.
     #[arg(long, value_enum, default_value = "kitti")]
     pub format: PoseFormat,
-    /// TOML file of settings (`preset = "point-to-plane" | "kiss-icp"` and any field of the
+    /// TOML file of settings (`preset = "point-to-plane" | "kiss-icp" | "loam"` and any field of the
     /// odometry configuration).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -84,6 +84,7 @@ pub struct ConfigFile {
     kernel_floor_m: Option<f64>,
     point_weight: Option<f64>,
     max_iterations: Option<usize>,
+    loam_beams: Option<u16>,
     convergence: Option<f64>,
     /// `"off"` or `"auto"`.
     deskew: Option<String>,
@@ -106,7 +107,12 @@ pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Resu
     let mut cfg = match parsed.preset.as_deref() {
         None | Some("point-to-plane") => OdometryConfig::point_to_plane(),
         Some("kiss-icp") => OdometryConfig::kiss_icp(),
-        Some(other) => return Err(at(format!("unknown preset `{other}` (point-to-plane, kiss-icp)"))),
+        Some("loam") => OdometryConfig::loam(),
+        Some(other) => {
+            return Err(at(format!(
+                "unknown preset `{other}` (point-to-plane, kiss-icp, loam)"
+            )));
+        }
     };
     // KITTI odometry scans are already motion-compensated.
     if dataset == ScanDataset::Kitti {
@@ -304,6 +310,7 @@ pub fn run(args: &OdometryArgs) -> anyhow::Result<()> {
         residual: match cfg.residual {
             Residual::PointToPoint => "point-to-point",
             Residual::PointToPlane => "point-to-plane",
+            Residual::LoamFeatures => "loam-features",
         }
         .to_owned(),
         deskew: format!("{:?}", cfg.deskew),

@@ -147,6 +147,7 @@ pub fn tunnel() -> Vec<Shape> {
 /// returns the hits in the sensor frame (ISO axes), ring by ring.
 pub fn scan(world: &[Shape], world_from_sensor: &Pose, beams: usize, columns: usize) -> LidarScan {
     let mut pts = Vec::with_capacity(beams * columns);
+    let mut rings = Vec::with_capacity(beams * columns);
     let o = world_from_sensor.translation.vector;
     for b in 0..beams {
         let elev = (-24.8 + 26.8 * b as f64 / (beams - 1) as f64).to_radians();
@@ -163,10 +164,14 @@ pub fn scan(world: &[Shape], world_from_sensor: &Pose, beams: usize, columns: us
                 let local = world_from_sensor.inverse_transform_point(&p);
                 #[allow(clippy::cast_possible_truncation)]
                 pts.push([local.x as f32, local.y as f32, local.z as f32]);
+                #[allow(clippy::cast_possible_truncation)]
+                rings.push((beams - 1 - b) as u16);
             }
         }
     }
-    LidarScan::new(None, pts, AxisConvention::Iso8855).expect("finite")
+    LidarScan::new(None, pts, AxisConvention::Iso8855)
+        .and_then(|s| s.with_ring(rings))
+        .expect("finite")
 }
 
 /// Translation (m) and rotation (deg) of `a⁻¹ b`.
