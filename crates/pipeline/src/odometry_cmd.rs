@@ -23,6 +23,12 @@ pub enum ScanDataset {
     Kitti,
     /// A folder of `N.pcd` files in numeric order.
     PcdDir,
+    /// nuScenes (`--root` holds `v1.0-*/`, `samples/`, `sweeps/`); keyframes of `--scene`.
+    Nuscenes,
+    /// A2D2 camera_lidar (front-centre view's merged LiDARs); frames of `--scene`.
+    A2d2,
+    /// A ROS 2 MCAP bag (or a folder of bags); PointCloud2 on `/lidar/points` of `--scene`.
+    Mcap,
 }
 
 /// A switch.
@@ -63,6 +69,12 @@ pub struct OdometryArgs {
     /// vertical-angle bias (as KISS-ICP's KITTI loader does).
     #[arg(long, value_enum, default_value = "on")]
     pub kitti_vertical_correction: OnOff,
+    /// Scene (name or 0-based index) for multi-scene datasets (nuscenes, a2d2, mcap).
+    #[arg(long, default_value = "0")]
+    pub scene: String,
+    /// nuScenes version folder.
+    #[arg(long, default_value = "v1.0-trainval")]
+    pub nuscenes_version: String,
     /// Use only the first N scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
@@ -160,6 +172,19 @@ pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Resu
 enum Source {
     Kitti(Box<KittiSequence>, bool),
     Pcd(PcdDir),
+    Driving(Box<dyn dataset::DrivingDataset>, usize),
+}
+
+/// The scene index for `--scene` (a name or a 0-based index).
+fn scene_index(ds: &dyn dataset::DrivingDataset, scene: &str, root: &Path) -> anyhow::Result<usize> {
+    let scenes = ds.scenes();
+    if let Some(i) = scenes.iter().position(|s| s.name == scene) {
+        return Ok(i);
+    }
+    match scene.parse::<usize>() {
+        Ok(i) if i < scenes.len() => Ok(i),
+        _ => bail!("{}: no scene `{scene}` ({} scenes)", root.display(), scenes.len()),
+    }
 }
 
 impl Source {
@@ -173,12 +198,34 @@ impl Source {
                 let axes = AxisConvention::from(args.pcd_frame);
                 Self::Pcd(PcdDir::open(&args.root, axes)?)
             }
+            ScanDataset::Nuscenes | ScanDataset::A2d2 | ScanDataset::Mcap => {
+                let ds: Box<dyn dataset::DrivingDataset> = match args.dataset {
+                    ScanDataset::Nuscenes => Box::new(dataset_nuscenes::NuscenesDataset::open(
+                        &args.root,
+                        dataset_nuscenes::NuscenesConfig::new(&args.nuscenes_version),
+                    )?),
+                    ScanDataset::A2d2 => Box::new(dataset_a2d2::A2d2Dataset::open(
+                        &args.root,
+                        dataset_a2d2::A2d2Config::new(),
+                    )?),
+                    _ => Box::new(dataset_mcap::McapDataset::open(
+                        &args.root,
+                        dataset_mcap::ReaderConfig::ssil(),
+                    )?),
+                };
+                let scene = scene_index(ds.as_ref(), &args.scene, &args.root)?;
+                for w in &ds.scenes()[scene].warnings {
+                    tracing::warn!(scene = %ds.scenes()[scene].name, "{w}");
+                }
+                Self::Driving(ds, scene)
+            }
         })
     }
     fn len(&self) -> usize {
         match self {
             Self::Kitti(s, _) => s.len(),
             Self::Pcd(d) => d.len(),
+            Self::Driving(ds, scene) => ds.scenes()[*scene].frames,
         }
     }
     /// Sweep `i`, and the number of non-finite points the reader dropped.
@@ -192,6 +239,15 @@ impl Source {
             Self::Pcd(d) => {
                 let c = d.read(i)?;
                 (c.scan, c.dropped_non_finite)
+            }
+            Self::Driving(ds, scene) => {
+                let frame = ds
+                    .frame(*scene, i)
+                    .map_err(|e| anyhow::anyhow!("scene {scene}, frame {i}: {e}"))?;
+                let Some(scan) = frame.lidar else {
+                    bail!("scene {scene}, frame {i}: no LiDAR sweep");
+                };
+                (scan, 0)
             }
         })
     }
