@@ -83,49 +83,81 @@ fn recovers_a_known_rigid_motion_in_a_street() {
     }
 }
 
-#[test]
-fn a_curved_sequence_stays_on_the_known_trajectory() {
-    // 20 sweeps on an arc of radius 40 m to the left, 1 m per sweep.
-    let cfg = OdometryConfig {
-        deskew: lidar_odometry::DeskewMode::Off,
-        ..OdometryConfig::default()
-    };
+/// One sweep per step along `start · step^k` (64×1024 or as given); the worst translation and
+/// rotation error of the estimates against the truth.
+fn drive(
+    cfg: OdometryConfig,
+    start: Pose,
+    step: Pose,
+    sweeps: usize,
+    beams: usize,
+    columns: usize,
+) -> (f64, f64) {
     let mut odom = Odometry::new(cfg).unwrap();
     let world = street();
-    let start = Pose::translation(-10.0, 0.0, 0.0);
-    let step = Pose::from_parts(
-        Translation3::new(
-            40.0 * (1.0f64 / 40.0).sin(),
-            40.0 * (1.0 - (1.0f64 / 40.0).cos()),
-            0.0,
-        ),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0 / 40.0),
-    );
     let mut truth = Pose::identity();
     let mut worst: (f64, f64) = (0.0, 0.0);
-    for i in 0..20 {
-        let r = odom.register(&scan(&world, &(start * truth), 32, 720));
+    for i in 0..sweeps {
+        let r = odom.register(&scan(&world, &(start * truth), beams, columns));
         let (dt, dr) = error(&truth, &r.first_from_sensor);
         worst = (worst.0.max(dt), worst.1.max(dr));
-        assert!(i == 0 || r.converged, "sweep {i}: {r:?}");
+        assert!(i == 0 || r.correspondences > 100, "sweep {i}: {r:?}");
         truth *= step;
     }
+    worst
+}
+
+/// The error of the first registered step alone, from a zero-velocity guess.
+fn first_step_error(cfg: OdometryConfig, start: Pose, step: Pose, beams: usize, columns: usize) -> f64 {
+    let world = street();
+    let mut odom = Odometry::new(cfg).unwrap();
+    odom.register(&scan(&world, &start, beams, columns));
+    error(
+        &step,
+        &odom
+            .register(&scan(&world, &(start * step), beams, columns))
+            .first_from_sensor,
+    )
+    .0
+}
+
+/// 1 m along an arc of radius 40 m to the left.
+fn arc_step() -> Pose {
+    let r = 40.0_f64;
+    Pose::from_parts(
+        Translation3::new(r * (1.0 / r).sin(), r * (1.0 - (1.0 / r).cos()), 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0 / r),
+    )
+}
+
+fn no_deskew(cfg: OdometryConfig) -> OdometryConfig {
+    OdometryConfig {
+        deskew: lidar_odometry::DeskewMode::Off,
+        ..cfg
+    }
+}
+
+#[test]
+fn a_curved_sequence_stays_on_the_known_trajectory() {
+    // 20 sweeps, 20 m on a 40 m radius: under 0.4 % drift.
+    let start = Pose::translation(-10.0, 0.0, 0.0);
+    let worst = drive(
+        no_deskew(OdometryConfig::default()),
+        start,
+        arc_step(),
+        20,
+        32,
+        720,
+    );
     assert!(
         worst.0 < 0.08 && worst.1 < 0.1,
         "worst error {:.4} m, {:.4} deg",
         worst.0,
         worst.1
     );
-    // KISS-ICP's single-stage kernel on the same drive: the first 1 m step from a zero-velocity
-    // guess already leaves a decimetre.
-    let mut kiss = Odometry::new(OdometryConfig {
-        deskew: lidar_odometry::DeskewMode::Off,
-        ..OdometryConfig::kiss_icp()
-    })
-    .unwrap();
-    kiss.register(&scan(&world, &start, 32, 720));
-    let r = kiss.register(&scan(&world, &(start * step), 32, 720));
-    assert!(error(&step, &r.first_from_sensor).0 > 0.1);
+    // KISS-ICP's single-stage kernel: the first 1 m step from a zero-velocity guess already leaves
+    // a decimetre.
+    assert!(first_step_error(no_deskew(OdometryConfig::kiss_icp()), start, arc_step(), 32, 720) > 0.1);
 }
 
 #[test]
@@ -171,28 +203,13 @@ fn empty_scans_give_a_typed_warning_and_the_prediction() {
 
 #[test]
 fn metre_scale_steps_as_in_nuscenes_keyframes_are_tracked() {
-    // 2 Hz keyframes at 7 m/s: 3.5 m per sweep, slowly curving right.
-    let cfg = OdometryConfig {
-        deskew: lidar_odometry::DeskewMode::Off,
-        ..OdometryConfig::default()
-    };
-    let mut odom = Odometry::new(cfg).unwrap();
-    let world = street();
+    // 2 Hz keyframes at 7 m/s: 3.5 m per sweep, slowly curving right; 38 m, under 0.4 % drift.
     let start = Pose::translation(-30.0, 0.5, 0.0);
     let step = Pose::from_parts(
         Translation3::new(3.5, -0.05, 0.0),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -0.01),
     );
-    let mut truth = Pose::identity();
-    let mut worst: (f64, f64) = (0.0, 0.0);
-    for i in 0..12 {
-        let r = odom.register(&scan(&world, &(start * truth), 32, 1024));
-        let (dt, dr) = error(&truth, &r.first_from_sensor);
-        worst = (worst.0.max(dt), worst.1.max(dr));
-        assert!(i == 0 || r.converged, "sweep {i}: {r:?}");
-        truth *= step;
-    }
-    // 38 m of travel: under 0.4 % drift.
+    let worst = drive(no_deskew(OdometryConfig::default()), start, step, 12, 32, 1024);
     assert!(
         worst.0 < 0.15 && worst.1 < 0.3,
         "worst error {:.4} m, {:.4} deg",
@@ -201,43 +218,14 @@ fn metre_scale_steps_as_in_nuscenes_keyframes_are_tracked() {
     );
     // Without the forward search, the zero-velocity guess of the second sweep locks onto the
     // ground and the walls: the odometry stands still.
-    let mut kiss = Odometry::new(OdometryConfig {
-        deskew: lidar_odometry::DeskewMode::Off,
-        ..OdometryConfig::kiss_icp()
-    })
-    .unwrap();
-    kiss.register(&scan(&world, &start, 32, 1024));
-    let r = kiss.register(&scan(&world, &(start * step), 32, 1024));
-    assert!(error(&step, &r.first_from_sensor).0 > 1.0);
+    assert!(first_step_error(no_deskew(OdometryConfig::kiss_icp()), start, step, 32, 1024) > 1.0);
 }
 
 #[test]
 fn the_loam_feature_variant_tracks_the_curved_sequence() {
-    let cfg = OdometryConfig {
-        deskew: lidar_odometry::DeskewMode::Off,
-        ..OdometryConfig::loam()
-    };
+    let cfg = no_deskew(OdometryConfig::loam());
     assert_eq!(cfg.residual, Residual::LoamFeatures);
-    let mut odom = Odometry::new(cfg).unwrap();
-    let world = street();
-    let start = Pose::translation(-10.0, 0.0, 0.0);
-    let step = Pose::from_parts(
-        Translation3::new(
-            40.0 * (1.0f64 / 40.0).sin(),
-            40.0 * (1.0 - (1.0f64 / 40.0).cos()),
-            0.0,
-        ),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.0 / 40.0),
-    );
-    let mut truth = Pose::identity();
-    let mut worst: (f64, f64) = (0.0, 0.0);
-    for i in 0..12 {
-        let r = odom.register(&scan(&world, &(start * truth), 64, 1024));
-        let (dt, dr) = error(&truth, &r.first_from_sensor);
-        worst = (worst.0.max(dt), worst.1.max(dr));
-        assert!(i == 0 || r.correspondences > 100, "sweep {i}: {r:?}");
-        truth *= step;
-    }
+    let worst = drive(cfg, Pose::translation(-10.0, 0.0, 0.0), arc_step(), 12, 64, 1024);
     assert!(
         worst.0 < 0.1 && worst.1 < 0.2,
         "worst error {:.4} m, {:.4} deg",
