@@ -10,7 +10,7 @@ mod label_cmd;
 mod labels_csv;
 mod odometry_cmd;
 mod pipeline_cmd;
-mod synthetic_drive;
+mod simulate_cmd;
 
 use std::process::ExitCode;
 
@@ -34,6 +34,8 @@ enum Command {
     Odometry(odometry_cmd::OdometryArgs),
     /// Accuracy of estimated poses against a reference (RPE per step, drift).
     OdometryEval(odometry_cmd::EvalArgs),
+    /// Drive the expert through a synthetic town and record the runs as ROS 2 MCAP.
+    Simulate(simulate_cmd::SimulateArgs),
     /// Run the pipeline stages that exist on the embedded synthetic default.
     Pipeline(pipeline_cmd::PipelineArgs),
 }
@@ -52,6 +54,7 @@ fn main() -> ExitCode {
         Command::Label(args) => label_cmd::run(&args),
         Command::Odometry(args) => odometry_cmd::run(&args),
         Command::OdometryEval(args) => odometry_cmd::run_eval(&args),
+        Command::Simulate(args) => simulate_cmd::run(&args),
         Command::Pipeline(args) => pipeline_cmd::run(&args),
     };
     match result {

@@ -1,23 +1,26 @@
 //! `ssil pipeline`: the stages that exist, run on the embedded synthetic default.
 //!
-//! Today: drive (the interim kinematic-bicycle drive of [`crate::synthetic_drive`]) → odometry
-//! report (APE/RPE/KITTI segment errors of the drifting odometry poses) → labels (h2 for
-//! k = 1, 2, 4, 8 and the PID baseline, from the odometry poses) → label report (MSE against
-//! the recorded steering, as the paper's Tables III and IV). Simulation in rapier, LiDAR
-//! odometry and training arrive with their own issues.
+//! Today: simulate (the rapier world of `driving-sim`, recorded as ROS 2 MCAP) → odometry (h1,
+//! reading the LiDAR back from the bag) with a report against ground truth → labels (h2 for
+//! k = 1, 2, 4, 8 and the PID baseline; from the odometry and, as an oracle, from the true poses)
+//! → label report against the recorded steering (the paper's Tables III and IV). Training and
+//! open/closed-loop evaluation arrive with their issues.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
+use std::time::Instant;
 
 use ackermann_geometry::{AckermannConfig, Label, PidConfig, VehicleParams, ackermann_labels, pid_labels};
-use anyhow::Context as _;
+use anyhow::{Context as _, bail};
 use clap::Args;
+use dataset::DrivingDataset as _;
+use lidar_odometry::{Odometry, OdometryConfig};
 use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
-use spatial::{AxisConvention, Trajectory, text};
+use spatial::{AxisConvention, Pose, Trajectory, text};
 
 use crate::fsio::write_atomic;
 use crate::labels_csv;
-use crate::synthetic_drive::{DriveConfig, simulate};
+use crate::simulate_cmd::{SimulateArgs, simulate};
 
 /// Arguments of `ssil pipeline`.
 #[derive(Debug, Args)]
@@ -25,12 +28,15 @@ pub struct PipelineArgs {
     /// Directory for every output of the run.
     #[arg(long, default_value = "target/ssil-pipeline")]
     pub out_dir: PathBuf,
-    /// Seed of the synthetic drive.
+    /// Episode seed of the simulation.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Preset: `quick` (two minutes of driving).
-    #[arg(long, default_value = "quick", value_parser = ["quick"])]
-    pub preset: String,
+    /// Training town to drive.
+    #[arg(long, default_value = "town01")]
+    pub town: String,
+    /// Seconds of driving (the `quick` preset: one minute).
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
 }
 
 /// One row of the label report.
@@ -39,26 +45,27 @@ struct LabelRow {
     valid: usize,
     total: usize,
     mse_steering_rad2: f64,
-    mse_wheel_rad2: f64,
+    sign_agreement: f64,
 }
 
-fn score(name: &str, labels: &[Label], recorded_wheel_rad: &[f64], vehicle: &VehicleParams) -> LabelRow {
-    let (mut n, mut se_sw, mut se_w) = (0usize, 0.0, 0.0);
+fn score(name: &str, labels: &[Label], recorded_sw_rad: &[Option<f64>]) -> LabelRow {
+    let (mut n, mut se, mut agree, mut signed) = (0usize, 0.0, 0usize, 0usize);
     for l in labels {
-        if let (Some(w), Some(sw)) = (l.wheel_angle_rad, l.steering_wheel_angle_rad) {
-            let truth = recorded_wheel_rad[l.frame];
-            se_w += (w - truth).powi(2);
-            se_sw += (sw - vehicle.steering_from_wheel_angle(truth)).powi(2);
+        if let (Some(sw), Some(truth)) = (l.steering_wheel_angle_rad, recorded_sw_rad[l.frame]) {
+            se += (sw - truth).powi(2);
             n += 1;
+            if truth.abs() > 0.05 {
+                signed += 1;
+                agree += usize::from(sw.signum() == truth.signum());
+            }
         }
     }
-    let div = n.max(1) as f64;
     LabelRow {
         name: name.to_owned(),
         valid: n,
         total: labels.len(),
-        mse_steering_rad2: se_sw / div,
-        mse_wheel_rad2: se_w / div,
+        mse_steering_rad2: se / n.max(1) as f64,
+        sign_agreement: agree as f64 / signed.max(1) as f64,
     }
 }
 
@@ -66,134 +73,162 @@ fn score(name: &str, labels: &[Label], recorded_wheel_rad: &[f64], vehicle: &Veh
 pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
     let out = &args.out_dir;
     let vehicle = VehicleParams::audi_q7_etron();
-    let drive_cfg = DriveConfig::quick(args.seed);
 
-    // Stage 1: drive.
-    let drive = simulate(&drive_cfg, &vehicle);
-    let truth = Trajectory::new(
-        drive.world_from_lidar_true.clone(),
-        Some(drive.timestamps.clone()),
-    )
-    .context("synthetic drive produced an invalid trajectory")?;
-    let odom = Trajectory::new(
-        drive.world_from_lidar_odom.clone(),
-        Some(drive.timestamps.clone()),
-    )
-    .context("synthetic odometry produced an invalid trajectory")?;
-    write_atomic(
-        &out.join("drive/gt_poses.tum"),
-        text::write_tum(&truth).as_bytes(),
-    )?;
-    write_atomic(
-        &out.join("drive/odometry_poses.tum"),
-        text::write_tum(&odom).as_bytes(),
-    )?;
-    let mut recorded = String::from("frame,timestamp_s,wheel_angle_rad,steering_wheel_angle_rad\n");
-    for (i, w) in drive.wheel_angle_rad.iter().enumerate() {
-        let _ = writeln!(
-            recorded,
-            "{i},{},{w},{}",
-            drive.timestamps[i],
-            vehicle.steering_from_wheel_angle(*w)
-        );
+    // Stage 1: simulate and record.
+    let t0 = Instant::now();
+    let runs = simulate(&SimulateArgs {
+        town: args.town.clone(),
+        seed: args.seed,
+        routes: 1,
+        minutes: args.seconds / 60.0,
+        lidar_beams: 32,
+        lidar_columns: 1024,
+        out: out.join("runs"),
+    })?;
+    let run = runs.first().context("the simulation recorded no route")?;
+    let sim_s = t0.elapsed().as_secs_f64();
+
+    // Stage 2: odometry on the LiDAR read back from the bag.
+    let t1 = Instant::now();
+    let bag = dataset_mcap::McapDataset::open(&run.bag, dataset_mcap::ReaderConfig::ssil())?;
+    let n = bag.scenes().first().map_or(0, |s| s.frames);
+    if n < 10 {
+        bail!("{}: only {n} frames", run.bag.display());
     }
-    write_atomic(&out.join("drive/recorded_steering.csv"), recorded.as_bytes())?;
-    let distance_m = truth.path_lengths_m().last().copied().unwrap_or(0.0);
+    let mut odom = Odometry::new(OdometryConfig::default())?;
+    let (mut est, mut truth, mut stamps, mut recorded) = (vec![], vec![], vec![], vec![]);
+    let mut vehicle_from_lidar = Pose::identity();
+    let mut degenerate = 0;
+    for i in 0..n {
+        let frame = bag
+            .frame(0, i)
+            .map_err(|e| anyhow::anyhow!("{}: frame {i}: {e}", run.bag.display()))?;
+        let scan = frame
+            .lidar
+            .as_ref()
+            .with_context(|| format!("{}: frame {i} has no LiDAR", run.bag.display()))?;
+        let r = odom.register(scan);
+        degenerate += usize::from(i > 0 && r.degeneracy.is_degenerate());
+        est.push(r.first_from_sensor);
+        vehicle_from_lidar = frame.vehicle_from_lidar.unwrap_or(vehicle_from_lidar);
+        let world_from_vehicle = frame
+            .world_from_vehicle
+            .with_context(|| format!("{}: frame {i} has no ground truth", run.bag.display()))?;
+        truth.push(world_from_vehicle * vehicle_from_lidar);
+        stamps.push(frame.timestamp);
+        recorded.push(frame.steering_wheel_angle_rad);
+    }
+    let first_inv = truth[0].inverse();
+    let truth: Vec<Pose> = truth.iter().map(|p| first_inv * p).collect();
+    let odom_s = t1.elapsed().as_secs_f64();
+    let est_traj = Trajectory::new(est, Some(stamps.clone())).context("odometry poses")?;
+    let true_traj = Trajectory::new(truth, Some(stamps)).context("ground-truth poses")?;
+    write_atomic(
+        &out.join("odometry/poses.tum"),
+        text::write_tum(&est_traj).as_bytes(),
+    )?;
+    write_atomic(
+        &out.join("odometry/ground_truth.tum"),
+        text::write_tum(&true_traj).as_bytes(),
+    )?;
+    let ape_se3 = ape(est_traj.poses(), true_traj.poses(), Alignment::Se3)?;
+    let rpe_1 = rpe(est_traj.poses(), true_traj.poses(), Delta::Frames(1))?;
+    let kitti = kitti_segment_errors(est_traj.poses(), true_traj.poses()).ok();
+    let distance_m = true_traj.path_lengths_m().last().copied().unwrap_or(0.0);
 
-    // Stage 2: odometry report (the odometry itself is simulated until h1 lands).
-    let ape_se3 = ape(odom.poses(), truth.poses(), Alignment::Se3)?;
-    let rpe_1 = rpe(odom.poses(), truth.poses(), Delta::Frames(1))?;
-    let kitti = kitti_segment_errors(odom.poses(), truth.poses()).ok();
-
-    // Stage 3: labels from the odometry poses.
+    // Stage 3: labels (LiDAR poses in ISO axes; the LiDAR's lateral offset from the centreline).
+    let cfg = |k| AckermannConfig {
+        k,
+        sensor_offset_right_m: vehicle_from_lidar.translation.x,
+        ..AckermannConfig::default()
+    };
     let mut rows = Vec::new();
-    for k in [1, 2, 4, 8] {
-        let cfg = AckermannConfig {
-            k,
-            ..AckermannConfig::default()
-        };
-        let labels = ackermann_labels(&odom, AxisConvention::Ssil, &vehicle, &cfg)?;
+    for (source, traj) in [("odometry", &est_traj), ("true poses", &true_traj)] {
+        for k in [1, 2, 4, 8] {
+            let labels = ackermann_labels(traj, AxisConvention::Iso8855, &vehicle, &cfg(k))?;
+            let file = format!("labels/ackermann_k{k}_{}.csv", source.replace(' ', "_"));
+            write_atomic(&out.join(file), labels_csv::to_csv(&labels).as_bytes())?;
+            rows.push(score(&format!("Ackermann k={k} ({source})"), &labels, &recorded));
+        }
+        let pid = pid_labels(traj, AxisConvention::Iso8855, &vehicle, &PidConfig::default())?;
         write_atomic(
-            &out.join(format!("labels/ackermann_k{k}.csv")),
-            labels_csv::to_csv(&labels).as_bytes(),
+            &out.join(format!("labels/pid_{}.csv", source.replace(' ', "_"))),
+            labels_csv::to_csv(&pid).as_bytes(),
         )?;
-        rows.push(score(
-            &format!("Ackermann k={k}"),
-            &labels,
-            &drive.wheel_angle_rad,
-            &vehicle,
-        ));
+        rows.push(score(&format!("PID, TransFuser ({source})"), &pid, &recorded));
     }
-    let pid = pid_labels(&odom, AxisConvention::Ssil, &vehicle, &PidConfig::default())?;
-    write_atomic(&out.join("labels/pid.csv"), labels_csv::to_csv(&pid).as_bytes())?;
-    rows.push(score("PID (TransFuser)", &pid, &drive.wheel_angle_rad, &vehicle));
 
     // Stage 4: report.
-    let mut report = String::new();
+    let mut r = String::new();
     let _ = writeln!(
-        report,
-        "# ssil pipeline report (preset {}, seed {})\n",
-        args.preset, args.seed
+        r,
+        "# ssil pipeline report (town {}, seed {}, {:.0} s)\n",
+        args.town, args.seed, args.seconds
     );
     let _ = writeln!(
-        report,
-        "Stages run: drive (interim kinematic-bicycle drive, {:.0} s, {} frames, {:.0} m, vehicle {}) → \
-         odometry report → labels → label report. Not yet run: rapier world, LiDAR odometry, training, \
-         open- and closed-loop evaluation.\n",
-        drive_cfg.duration_s,
-        truth.len(),
-        distance_m,
-        vehicle.name
+        r,
+        "Stages run: simulate ({} frames, {distance_m:.0} m, expert RC {:.1} % DS {:.1} %, {sim_s:.1} s) → \
+         odometry ({odom_s:.1} s) → labels → label report. Not yet run: training, open- and closed-loop \
+         evaluation (see the issues).\n",
+        run.frames, run.route_completion_pct, run.driving_score_pct
     );
-    let _ = writeln!(report, "## Odometry (simulated drift) against ground truth\n");
-    let _ = writeln!(report, "| metric | value |\n|---|---|");
+    let _ = writeln!(r, "Recording: `{}`\n", run.bag.display());
     let _ = writeln!(
-        report,
+        r,
+        "## Odometry (h1) against ground truth\n\n| metric | value |\n|---|---|"
+    );
+    let _ = writeln!(
+        r,
         "| APE translation RMSE (SE(3)-aligned) | {:.3} m |",
         ape_se3.translation_m.rmse
     );
     let _ = writeln!(
-        report,
+        r,
         "| RPE translation per frame (RMSE) | {:.4} m |",
         rpe_1.translation_m.rmse
     );
     let _ = writeln!(
-        report,
+        r,
         "| RPE rotation per frame (RMSE) | {:.4} deg |",
         rpe_1.rotation_deg.rmse
     );
-    match &kitti {
-        Some(k) => {
-            let _ = writeln!(
-                report,
-                "| KITTI segment error | {:.3} % , {:.5} deg/m ({} segments) |",
-                k.translation_percent, k.rotation_deg_per_m, k.segments
-            );
-        }
-        None => {
-            let _ = writeln!(report, "| KITTI segment error | drive shorter than 100 m |");
-        }
-    }
+    let _ = writeln!(r, "| frames flagged degenerate | {degenerate} of {n} |");
+    let _ = match &kitti {
+        Some(k) => writeln!(
+            r,
+            "| KITTI segment error | {:.3} %, {:.5} deg/m |",
+            k.translation_percent, k.rotation_deg_per_m
+        ),
+        None => writeln!(r, "| KITTI segment error | drive shorter than 100 m |"),
+    };
     let _ = writeln!(
-        report,
-        "\n## Pseudo labels against the recorded steering (cf. the paper's Tables III and IV)\n"
+        r,
+        "\n## Pseudo labels against the recorded (measured) steering-wheel angle\n"
     );
     let _ = writeln!(
-        report,
-        "| predictor | valid / frames | MSE steering wheel (rad²) | MSE wheel angle (rad²) |"
+        r,
+        "cf. the paper's Tables III (k) and IV (predictor); vehicle {}.\n",
+        vehicle.name
     );
-    let _ = writeln!(report, "|---|---|---|---|");
-    for r in &rows {
+    let _ = writeln!(
+        r,
+        "| predictor | valid / frames | MSE (rad²) | sign agreement (|δ_sw| > 0.05 rad) |\n|---|---|---|---|"
+    );
+    for row in &rows {
         let _ = writeln!(
-            report,
-            "| {} | {} / {} | {:.6} | {:.3e} |",
-            r.name, r.valid, r.total, r.mse_steering_rad2, r.mse_wheel_rad2
+            r,
+            "| {} | {} / {} | {:.5} | {:.1} % |",
+            row.name,
+            row.valid,
+            row.total,
+            row.mse_steering_rad2,
+            100.0 * row.sign_agreement
         );
     }
-    write_atomic(&out.join("report.md"), report.as_bytes())?;
+    write_atomic(&out.join("report.md"), r.as_bytes())?;
     #[allow(clippy::print_stdout)] // the pipeline's report is its output
     {
-        print!("{report}");
+        print!("{r}");
         println!("\nwrote {}", out.join("report.md").display());
     }
     Ok(())

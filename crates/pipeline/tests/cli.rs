@@ -220,10 +220,29 @@ fn bad_input_exits_1_naming_file_and_line() {
 #[test]
 fn pipeline_writes_its_report() {
     let dir = TempDir::new("pipeline");
-    let o = ssil(&["pipeline", "--out-dir", s(&dir.0)]);
+    let o = ssil(&["pipeline", "--out-dir", s(&dir.0), "--seconds", "3"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
-    assert!(report.contains("Ackermann k=1"));
-    assert!(dir.0.join("labels/ackermann_k8.csv").exists());
-    assert!(dir.0.join("drive/gt_poses.tum").exists());
+    assert!(report.contains("Ackermann k=1 (odometry)"), "{report}");
+    assert!(dir.0.join("labels/ackermann_k8_odometry.csv").exists());
+    assert!(dir.0.join("odometry/ground_truth.tum").exists());
+    // The run was recorded as MCAP and reads back with the expected streams.
+    let bag = dir.0.join("runs/town01-s1-r0.mcap");
+    let o = ssil(&["inspect", s(&bag)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["topics"]["/lidar/points"]["messages"], 30);
+    assert_eq!(v["topics"]["/expert/steering"]["messages"], 30);
+    assert_eq!(
+        v["topics"]["/lidar/points"]["schema"],
+        "sensor_msgs/msg/PointCloud2"
+    );
+}
+
+#[test]
+fn simulate_rejects_unknown_towns() {
+    let dir = TempDir::new("simulate");
+    let o = ssil(&["simulate", "--town", "atlantis", "--out", s(&dir.0)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("neither a built-in town"));
 }

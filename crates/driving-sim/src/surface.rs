@@ -1,0 +1,458 @@
+//! What the ground is at a point: road, lane marking, sidewalk or open ground.
+//!
+//! The road surface is the union of strips around polylines: each edge's trimmed centreline
+//! (with markings), the stubs from a junction's centre to its lanes' ends, the connectors
+//! through junctions (widened lanes), and the curve through each bend (with markings). Lookups
+//! go through a uniform grid of segment lists, so a camera or LiDAR hit costs a handful of
+//! point-to-segment distances.
+
+use crate::polyline::{Polyline, V2};
+use crate::road_graph::{LaneKind, RoadGraph};
+use crate::town::{CentreLine, TownSpec};
+
+/// The kind of ground at a point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SurfaceKind {
+    /// Asphalt.
+    Road,
+    /// Centre-line paint.
+    CentreLine,
+    /// Edge-line paint (between a lane and the shoulder).
+    EdgeLine,
+    /// Sidewalk (raised, beyond the kerb) or a junction's corner.
+    Sidewalk,
+    /// Open ground.
+    Ground,
+}
+
+impl SurfaceKind {
+    /// Whether a vehicle may drive here.
+    #[must_use]
+    pub fn is_drivable(self) -> bool {
+        matches!(self, Self::Road | Self::CentreLine | Self::EdgeLine)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct Strip {
+    pub(crate) line: Polyline,
+    pub(crate) half_width_m: f64,
+    pub(crate) markings: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    a: V2,
+    b: V2,
+    s0: f64,
+    strip: u32,
+    /// `b − a` over its squared length.
+    ab_over_len2: V2,
+    len: f64,
+    /// The strip's half width (its sidewalk reaches `sidewalk` further).
+    half_width_m: f64,
+    lo: V2,
+    hi: V2,
+}
+
+/// Half width of painted lines, metres.
+const LINE_HALF_WIDTH_M: f64 = 0.06;
+const CELL_M: f64 = 8.0;
+
+/// The ground classification of a town.
+#[derive(Debug, Clone)]
+pub(crate) struct SurfaceMap {
+    strips: Vec<Strip>,
+    segments: Vec<Segment>,
+    origin: V2,
+    nx: usize,
+    ny: usize,
+    cell_start: Vec<u32>,
+    cell_items: Vec<u32>,
+    lane_width_m: f64,
+    sidewalk_width_m: f64,
+    centre_line: CentreLine,
+}
+
+impl SurfaceMap {
+    /// The surface of `graph` with `spec`'s cross-section.
+    pub(crate) fn new(graph: &RoadGraph, spec: &TownSpec) -> Self {
+        let w = spec.road_half_width_m();
+        let lw = spec.road.lane_width_m;
+        let mut strips = Vec::new();
+        for e in &graph.edges {
+            strips.push(Strip {
+                line: e.trimmed.clone(),
+                half_width_m: w,
+                markings: true,
+            });
+        }
+        for (n, node) in graph.nodes.iter().enumerate() {
+            if node.is_junction() {
+                for &e in &node.edges {
+                    let edge = &graph.edges[e];
+                    let len = edge.centreline.length_m();
+                    let stub = if edge.a == n {
+                        edge.centreline.slice(0.0, node.trim_m + 0.5)
+                    } else {
+                        edge.centreline.slice(len - node.trim_m - 0.5, len)
+                    };
+                    if let Some(line) = stub {
+                        strips.push(Strip {
+                            line,
+                            half_width_m: w,
+                            markings: false,
+                        });
+                    }
+                }
+            } else if let [e0, e1] = node.edges[..] {
+                // The centre curve of a bend, from one edge's trimmed end to the other's.
+                let end_of = |e: usize| {
+                    let t = &graph.edges[e].trimmed;
+                    if graph.edges[e].a == n {
+                        (t.start(), -t.direction_at(0.0))
+                    } else {
+                        (t.end(), t.direction_at(t.length_m()))
+                    }
+                };
+                let (p0, d0) = end_of(e0);
+                let (p3, d3) = end_of(e1);
+                if let Some(line) = crate::polyline::connector(p0, d0, p3, -d3, 0.5) {
+                    strips.push(Strip {
+                        line,
+                        half_width_m: w,
+                        markings: true,
+                    });
+                }
+            }
+        }
+        for lane in &graph.lanes {
+            if let LaneKind::Connector { node, .. } = lane.kind
+                && graph.nodes[node].is_junction()
+            {
+                strips.push(Strip {
+                    line: lane.path.clone(),
+                    half_width_m: lw / 2.0 + 1.0,
+                    markings: false,
+                });
+            }
+        }
+        Self::from_strips(strips, lw, spec.road.sidewalk_width_m, spec.road.centre_line)
+    }
+
+    pub(crate) fn from_strips(
+        strips: Vec<Strip>,
+        lane_width_m: f64,
+        sidewalk_width_m: f64,
+        centre_line: CentreLine,
+    ) -> Self {
+        let mut segments = Vec::new();
+        let mut lo = V2::new(f64::INFINITY, f64::INFINITY);
+        let mut hi = -lo;
+        for (i, s) in strips.iter().enumerate() {
+            let pts = s.line.points();
+            let st = s.line.stations();
+            for k in 0..pts.len() - 1 {
+                let (a, b) = (pts[k], pts[k + 1]);
+                let len = (b - a).norm();
+                #[allow(clippy::cast_possible_truncation)] // strips of a town fit in u32
+                segments.push(Segment {
+                    a,
+                    b,
+                    s0: st[k],
+                    strip: i as u32,
+                    ab_over_len2: (b - a) / (len * len),
+                    len,
+                    half_width_m: s.half_width_m,
+                    lo: a.inf(&b),
+                    hi: a.sup(&b),
+                });
+                lo = lo.inf(&pts[k]);
+                hi = hi.sup(&pts[k]);
+            }
+            lo = lo.inf(&s.line.end());
+            hi = hi.sup(&s.line.end());
+        }
+        let reach = strips.iter().map(|s| s.half_width_m).fold(0.0, f64::max) + sidewalk_width_m + 0.5;
+        let origin = lo - V2::new(reach + CELL_M, reach + CELL_M);
+        let span = hi - origin + V2::new(reach + CELL_M, reach + CELL_M);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // positive, bounded by the town
+        let (nx, ny) = (
+            ((span.x / CELL_M).ceil() as usize).max(1),
+            ((span.y / CELL_M).ceil() as usize).max(1),
+        );
+        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
+        for (i, seg) in segments.iter().enumerate() {
+            let own_reach = seg.half_width_m + sidewalk_width_m + 0.5;
+            let (c0, c1) = Self::cell_range_of(origin, nx, ny, seg.lo, seg.hi, own_reach);
+            for cy in c0.1..=c1.1 {
+                for cx in c0.0..=c1.0 {
+                    #[allow(clippy::cast_possible_truncation)] // segments of a town fit in u32
+                    lists[cy * nx + cx].push(i as u32);
+                }
+            }
+        }
+        let mut cell_start = Vec::with_capacity(nx * ny + 1);
+        let mut cell_items = Vec::new();
+        for l in &lists {
+            #[allow(clippy::cast_possible_truncation)]
+            cell_start.push(cell_items.len() as u32);
+            cell_items.extend_from_slice(l);
+        }
+        #[allow(clippy::cast_possible_truncation)]
+        cell_start.push(cell_items.len() as u32);
+        Self {
+            strips,
+            segments,
+            origin,
+            nx,
+            ny,
+            cell_start,
+            cell_items,
+            lane_width_m,
+            sidewalk_width_m,
+            centre_line,
+        }
+    }
+
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // clamped to the grid
+    fn cell_range_of(
+        origin: V2,
+        nx: usize,
+        ny: usize,
+        lo: V2,
+        hi: V2,
+        pad: f64,
+    ) -> ((usize, usize), (usize, usize)) {
+        let f = |v: f64, n: usize| (v / CELL_M).floor().clamp(0.0, (n - 1) as f64) as usize;
+        (
+            (f(lo.x - pad - origin.x, nx), f(lo.y - pad - origin.y, ny)),
+            (f(hi.x + pad - origin.x, nx), f(hi.y + pad - origin.y, ny)),
+        )
+    }
+
+    fn cell_items(&self, cx: usize, cy: usize) -> &[u32] {
+        let c = cy * self.nx + cx;
+        &self.cell_items[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
+    }
+
+    /// The corners of the area the strips (and their sidewalks) cover.
+    pub(crate) fn bounds(&self) -> (V2, V2) {
+        let mut lo = V2::new(f64::INFINITY, f64::INFINITY);
+        let mut hi = -lo;
+        for s in &self.segments {
+            lo = lo.inf(&s.a.inf(&s.b));
+            hi = hi.sup(&s.a.sup(&s.b));
+        }
+        (lo, hi)
+    }
+
+    /// The strips (for kerbs and placement).
+    pub(crate) fn strips(&self) -> &[Strip] {
+        &self.strips
+    }
+
+    /// Classifies the ground at `p`.
+    #[must_use]
+    pub(crate) fn classify(&self, p: V2) -> SurfaceKind {
+        let rel = p - self.origin;
+        if rel.x < 0.0 || rel.y < 0.0 {
+            return SurfaceKind::Ground;
+        }
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked below
+        let (cx, cy) = ((rel.x / CELL_M) as usize, (rel.y / CELL_M) as usize);
+        if cx >= self.nx || cy >= self.ny {
+            return SurfaceKind::Ground;
+        }
+        let mut inside = false;
+        let mut min_excess = f64::INFINITY;
+        let mut mark: Option<(f64, f64)> = None; // (distance, station) to the nearest marked strip
+        let sidewalk = self.sidewalk_width_m;
+        for &i in self.cell_items(cx, cy) {
+            let seg = &self.segments[i as usize];
+            // Cheap rejection: outside the segment's box grown by its reach.
+            let r = seg.half_width_m + sidewalk;
+            if p.x < seg.lo.x - r || p.x > seg.hi.x + r || p.y < seg.lo.y - r || p.y > seg.hi.y + r {
+                continue;
+            }
+            let ap = p - seg.a;
+            let t = ap.dot(&seg.ab_over_len2).clamp(0.0, 1.0);
+            let foot = seg.a + (seg.b - seg.a) * t;
+            let d = (p - foot).norm();
+            let excess = d - seg.half_width_m;
+            min_excess = min_excess.min(excess);
+            if excess <= 0.0 {
+                inside = true;
+                if self.strips[seg.strip as usize].markings && mark.is_none_or(|(md, _)| d < md) {
+                    mark = Some((d, seg.s0 + t * seg.len));
+                }
+            }
+        }
+        if inside {
+            if let Some((d, s)) = mark {
+                if d < LINE_HALF_WIDTH_M {
+                    let painted = match self.centre_line {
+                        CentreLine::Solid => true,
+                        CentreLine::Dashed => s.rem_euclid(9.0) < 3.0,
+                    };
+                    if painted {
+                        return SurfaceKind::CentreLine;
+                    }
+                } else if (d - self.lane_width_m).abs() < LINE_HALF_WIDTH_M {
+                    return SurfaceKind::EdgeLine;
+                }
+            }
+            SurfaceKind::Road
+        } else if min_excess < self.sidewalk_width_m {
+            SurfaceKind::Sidewalk
+        } else {
+            SurfaceKind::Ground
+        }
+    }
+
+    /// Whether the convex polygon `corners` keeps at least `clearance_m` beyond the half width
+    /// of every strip.
+    #[must_use]
+    pub(crate) fn polygon_is_clear(&self, corners: &[V2], clearance_m: f64) -> bool {
+        let mut lo = corners[0];
+        let mut hi = corners[0];
+        for c in corners {
+            lo = lo.inf(c);
+            hi = hi.sup(c);
+        }
+        let centre = (lo + hi) * 0.5;
+        let radius = (hi - lo).norm() * 0.5;
+        let (c0, c1) = Self::cell_range_of(self.origin, self.nx, self.ny, lo, hi, clearance_m + 0.1);
+        for cy in c0.1..=c1.1 {
+            for cx in c0.0..=c1.0 {
+                for &i in self.cell_items(cx, cy) {
+                    let seg = &self.segments[i as usize];
+                    let need = self.strips[seg.strip as usize].half_width_m + clearance_m;
+                    // Cheap rejection with the polygon's bounding circle.
+                    if point_segment_distance(centre, seg.a, seg.b) - radius >= need {
+                        continue;
+                    }
+                    if segment_polygon_distance(seg.a, seg.b, corners) < need {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
+    }
+}
+
+fn point_segment_distance(p: V2, a: V2, b: V2) -> f64 {
+    let ab = b - a;
+    let len2 = ab.norm_squared();
+    if len2 < 1e-18 {
+        return (p - a).norm();
+    }
+    let t = ((p - a).dot(&ab) / len2).clamp(0.0, 1.0);
+    (p - (a + ab * t)).norm()
+}
+
+fn cross(a: V2, b: V2) -> f64 {
+    a.x * b.y - a.y * b.x
+}
+
+fn segments_intersect(a: V2, b: V2, c: V2, d: V2) -> bool {
+    let d1 = cross(b - a, c - a);
+    let d2 = cross(b - a, d - a);
+    let d3 = cross(d - c, a - c);
+    let d4 = cross(d - c, b - c);
+    d1 * d2 < 0.0 && d3 * d4 < 0.0
+}
+
+/// The distance from segment `ab` to the convex polygon `poly` (0 when they overlap).
+#[must_use]
+pub(crate) fn segment_polygon_distance(a: V2, b: V2, poly: &[V2]) -> f64 {
+    if point_in_convex(a, poly) || point_in_convex(b, poly) {
+        return 0.0;
+    }
+    let n = poly.len();
+    let mut best = f64::INFINITY;
+    for i in 0..n {
+        let (c, d) = (poly[i], poly[(i + 1) % n]);
+        if segments_intersect(a, b, c, d) {
+            return 0.0;
+        }
+        best = best
+            .min(point_segment_distance(a, c, d))
+            .min(point_segment_distance(b, c, d))
+            .min(point_segment_distance(c, a, b));
+    }
+    best
+}
+
+/// Whether `p` lies inside the convex polygon `poly` (either winding).
+#[must_use]
+pub(crate) fn point_in_convex(p: V2, poly: &[V2]) -> bool {
+    let n = poly.len();
+    let mut sign = 0.0;
+    for i in 0..n {
+        let c = cross(poly[(i + 1) % n] - poly[i], p - poly[i]);
+        if c.abs() < 1e-12 {
+            continue;
+        }
+        if sign == 0.0 {
+            sign = c.signum();
+        } else if c.signum() != sign {
+            return false;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn straight_road() -> SurfaceMap {
+        let line = Polyline::new(vec![V2::new(0.0, 0.0), V2::new(100.0, 0.0)]).expect("line");
+        SurfaceMap::from_strips(
+            vec![Strip {
+                line,
+                half_width_m: 5.7,
+                markings: true,
+            }],
+            3.5,
+            3.0,
+            CentreLine::Dashed,
+        )
+    }
+
+    #[test]
+    fn cross_section_of_a_straight_road() {
+        let m = straight_road();
+        assert_eq!(m.classify(V2::new(1.0, 0.0)), SurfaceKind::CentreLine);
+        assert_eq!(m.classify(V2::new(5.0, 0.0)), SurfaceKind::Road); // in a dash gap
+        assert_eq!(m.classify(V2::new(10.0, -3.5)), SurfaceKind::EdgeLine);
+        assert_eq!(m.classify(V2::new(10.0, 1.75)), SurfaceKind::Road);
+        assert_eq!(m.classify(V2::new(10.0, 7.0)), SurfaceKind::Sidewalk);
+        assert_eq!(m.classify(V2::new(10.0, -9.0)), SurfaceKind::Ground);
+        assert_eq!(m.classify(V2::new(-500.0, 0.0)), SurfaceKind::Ground);
+        assert!(SurfaceKind::EdgeLine.is_drivable() && !SurfaceKind::Sidewalk.is_drivable());
+    }
+
+    #[test]
+    fn polygon_clearance_is_exact_for_a_box_beside_the_road() {
+        let m = straight_road();
+        let corners = [
+            V2::new(40.0, 10.0),
+            V2::new(50.0, 10.0),
+            V2::new(50.0, 20.0),
+            V2::new(40.0, 20.0),
+        ];
+        assert!(m.polygon_is_clear(&corners, 10.0 - 5.7 - 1e-9));
+        assert!(!m.polygon_is_clear(&corners, 10.0 - 5.7 + 1e-9));
+        let over = [
+            V2::new(40.0, -1.0),
+            V2::new(50.0, -1.0),
+            V2::new(50.0, 1.0),
+            V2::new(40.0, 1.0),
+        ];
+        assert!(!m.polygon_is_clear(&over, 0.0));
+        assert!(m.polygon_is_clear(&corners.map(|c| c + V2::new(0.0, 500.0)), 5.0));
+    }
+}

@@ -1,0 +1,154 @@
+//! `ssil simulate`: drive the expert through a synthetic town and record the runs as MCAP.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context as _, bail};
+use clap::Args;
+use dataset_mcap::{BagWriter, ExpertLabel, WriterConfig};
+use driving_sim::{LidarConfig, RouteScore, SimConfig, Simulation, TownSpec, World};
+use serde::Serialize;
+
+use crate::fsio::{read_text, write_atomic};
+
+/// Arguments of `ssil simulate`.
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Town: a built-in name (town01…town05 for training, town10 held out) or a TOML spec file.
+    #[arg(long, default_value = "town01")]
+    pub town: String,
+    /// Episode seed (traffic, weather, noise, sampled routes).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of routes to drive.
+    #[arg(long, default_value_t = 1)]
+    pub routes: u64,
+    /// Longest drive per route, minutes.
+    #[arg(long, default_value_t = 1.0)]
+    pub minutes: f64,
+    /// LiDAR beams (16, 32 or 64).
+    #[arg(long, default_value_t = 32)]
+    pub lidar_beams: u32,
+    /// LiDAR columns per sweep.
+    #[arg(long, default_value_t = 1024)]
+    pub lidar_columns: usize,
+    /// Output folder for `<town>-s<seed>-r<route>.mcap` and `simulate.json`.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// What one simulated route produced.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// The MCAP file.
+    pub bag: PathBuf,
+    /// Frames recorded.
+    pub frames: usize,
+    /// Route length, metres.
+    pub route_length_m: f64,
+    /// The expert's route completion, percent.
+    pub route_completion_pct: f64,
+    /// The expert's driving score, percent.
+    pub driving_score_pct: f64,
+}
+
+fn town_spec(town: &str) -> anyhow::Result<TownSpec> {
+    if TownSpec::BUILTIN_NAMES.contains(&town) {
+        return Ok(TownSpec::builtin(town)?);
+    }
+    let path = Path::new(town);
+    if !path.is_file() {
+        bail!(
+            "--town {town}: neither a built-in town ({}) nor a file",
+            TownSpec::BUILTIN_NAMES.join(", ")
+        );
+    }
+    TownSpec::from_toml(&read_text(path)?).with_context(|| path.display().to_string())
+}
+
+/// Simulates and records; returns one summary per route.
+pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
+    let spec = town_spec(&args.town)?;
+    let world = World::new(&spec, args.seed)?;
+    let lidar = match args.lidar_beams {
+        16 => LidarConfig::vlp16(),
+        32 => LidarConfig::hdl32e(),
+        64 => LidarConfig::hdl64e(),
+        other => bail!("--lidar-beams must be 16, 32 or 64, got {other}"),
+    }
+    .with_columns(args.lidar_columns);
+    let mut config = SimConfig::default_q7();
+    config.lidar = Some(lidar);
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // minutes → frames, bounded below
+    let max_frames = (args.minutes.max(0.0) * 60e9 / config.frame_period_ns as f64) as usize;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let name = Path::new(&args.town)
+        .file_stem()
+        .map_or_else(|| args.town.clone(), |s| s.to_string_lossy().into_owned());
+    let mut out = Vec::new();
+    for r in 0..args.routes {
+        let route = world.sample_route(r, 200.0, 5000.0)?;
+        let bag = args.out.join(format!("{name}-s{}-r{r}.mcap", args.seed));
+        let tmp = bag.with_extension("mcap.tmp");
+        let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
+        let mut writer = BagWriter::new(BufWriter::new(file), WriterConfig::default())?;
+        let mut sim = Simulation::new(&world, route, config.clone())?;
+        let bar = indicatif::ProgressBar::new(max_frames as u64).with_style(
+            indicatif::ProgressStyle::with_template(
+                "{prefix} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(format!("simulate route {r}"));
+        let mut frames = 0;
+        while frames < max_frames {
+            let Some(rec) = sim.step()? else { break };
+            let label = ExpertLabel {
+                steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
+                wheel_angle_rad: rec.expert.wheel_angle_rad,
+            };
+            writer
+                .write_frame(&rec.frame, Some(&label))
+                .with_context(|| format!("{}: frame {frames}", tmp.display()))?;
+            frames += 1;
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let mut sink = writer.finish()?;
+        std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
+        drop(sink);
+        std::fs::rename(&tmp, &bag).with_context(|| format!("{}: cannot move into place", bag.display()))?;
+        let score: RouteScore = sim.score();
+        out.push(RunSummary {
+            bag,
+            frames,
+            route_length_m: score.route_length_m,
+            route_completion_pct: score.route_completion_pct,
+            driving_score_pct: score.driving_score_pct,
+        });
+    }
+    write_atomic(
+        &args.out.join("simulate.json"),
+        serde_json::to_string_pretty(&out)?.as_bytes(),
+    )?;
+    Ok(out)
+}
+
+/// Runs `ssil simulate`.
+pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
+    for s in simulate(args)? {
+        #[allow(clippy::print_stderr)]
+        {
+            eprintln!(
+                "{}: {} frames, route {:.0} m, expert RC {:.1} % DS {:.1} %",
+                s.bag.display(),
+                s.frames,
+                s.route_length_m,
+                s.route_completion_pct,
+                s.driving_score_pct
+            );
+        }
+    }
+    Ok(())
+}
