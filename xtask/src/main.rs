@@ -75,7 +75,9 @@ pub(crate) fn build_ssil(root: &Path) -> anyhow::Result<PathBuf> {
         "--bin",
         "ssil",
     ]))?;
-    Ok(root.join("target/release/ssil"))
+    // Honour CARGO_TARGET_DIR as cargo does (a relative one is relative to the workspace).
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), |d| root.join(d));
+    Ok(target.join("release/ssil"))
 }
 
 fn pipeline(root: &Path, rest: &[String]) -> anyhow::Result<()> {
