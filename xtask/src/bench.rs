@@ -12,7 +12,8 @@ use crate::{build_ssil, run, say};
 pub fn run_bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
     match args.first().map(String::as_str) {
         Some("odometry") => odometry(root, &args[1..]),
-        other => bail!("unknown benchmark {other:?}; known: odometry"),
+        Some("net") => net(root, &args[1..]),
+        other => bail!("unknown benchmark {other:?}; known: odometry, net"),
     }
 }
 
@@ -206,6 +207,99 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
     }
     std::fs::write(out.join("report.md"), &table)
         .with_context(|| format!("{}: cannot write", out.display()))?;
+    #[allow(clippy::print_stdout)]
+    {
+        print!("{table}");
+    }
+    Ok(())
+}
+
+/// `bench net --peer torch`: our training step (criterion, 2 threads) against the same networks in
+/// PyTorch on the CPU (venv under target/), printed side by side with the ratio.
+fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
+    match flag(args, "--peer") {
+        Some("torch") => {}
+        other => bail!("--peer must be torch, got {other:?}"),
+    }
+    let venv = root.join("target/venv-torch");
+    let python = venv.join("bin/python");
+    let ok = python.is_file()
+        && Command::new(&python)
+            .args(["-c", "import torch, numpy, safetensors"])
+            .status()
+            .is_ok_and(|s| s.success());
+    if !ok {
+        say("creating target/venv-torch with torch, numpy and safetensors from PyPI (about 5 GB)");
+        run(Command::new("python3").args(["-m", "venv"]).arg(&venv))?;
+        run(Command::new(venv.join("bin/pip")).args([
+            "install",
+            "--quiet",
+            "torch",
+            "numpy",
+            "safetensors",
+        ]))?;
+    }
+    // Ours first, then the peer, back to back on the same machine.
+    run(crate::cargo()
+        .current_dir(root)
+        .env("RAYON_NUM_THREADS", "2")
+        .args(["bench", "--quiet", "-p", "driving-net", "--bench", "train_step"]))?;
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), |d| root.join(d));
+    let ours = |group: &str, bench: &str| -> anyhow::Result<f64> {
+        let v = read_json(&target.join(format!("criterion/{group}/{bench}/new/estimates.json")))?;
+        v["median"]["point_estimate"]
+            .as_f64()
+            .map(|ns| ns * 1e-6)
+            .context("criterion estimate without a median")
+    };
+    let out = Command::new(&python)
+        .arg(root.join("crates/driving-net/peers/torch_bench.py"))
+        .args(["--threads", "2", "--steps", "20"])
+        .output()
+        .context("torch peer")?;
+    if !out.status.success() {
+        bail!("torch peer failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let peer: Value = serde_json::from_slice(&out.stdout).context("torch peer output")?;
+    let mut table = String::from(
+        "Networks on the CPU, 2 threads, batch 32 (inference batch 1), medians in ms\n\n\
+         | benchmark | ours | PyTorch | ours/PyTorch |\n|---|---|---|---|\n",
+    );
+    for (name, group, bench, key) in [
+        (
+            "PilotNet training step",
+            "pilotnet",
+            "train_step_b32",
+            "pilotnet_train_step_b32",
+        ),
+        (
+            "PilotNet forward",
+            "pilotnet",
+            "forward_b32",
+            "pilotnet_forward_b32",
+        ),
+        (
+            "self-attention block step",
+            "attention",
+            "self_block_step_b32",
+            "self_block_step_b32",
+        ),
+        (
+            "cross-attention block step",
+            "attention",
+            "cross_block_step_b32",
+            "cross_block_step_b32",
+        ),
+        ("PilotNet inference", "inference", "pilotnet_b1", "pilotnet_b1"),
+    ] {
+        let o = ours(group, bench)?;
+        let p = peer[key]["median_ms"]
+            .as_f64()
+            .with_context(|| format!("peer output lacks {key}"))?;
+        table.push_str(&format!("| {name} | {o:.1} | {p:.1} | {:.2} |\n", o / p));
+    }
+    std::fs::create_dir_all(root.join("target/bench-net")).context("target/bench-net")?;
+    std::fs::write(root.join("target/bench-net/report.md"), &table).context("target/bench-net/report.md")?;
     #[allow(clippy::print_stdout)]
     {
         print!("{table}");

@@ -20,6 +20,9 @@ tasks:
   bench odometry --peer kiss-icp [--data DIR] [--reps N]
                         our LiDAR odometry against KISS-ICP (PyPI, venv under target/) on the
                         same KITTI scans, 2 threads each: median time per scan, ratio, accuracy
+  bench net --peer torch
+                        our candle training steps against PyTorch on the CPU (venv under
+                        target/, about 5 GB), 2 threads each: medians and ratios
   interop               check with the Python `mcap` + `mcap-ros2-support` readers (venv under
                         target/) that bags written by dataset-mcap decode there
   ci                    run what CI runs (.ci/run)

@@ -138,6 +138,31 @@ pub struct LabelArgs {
     pub out: PathBuf,
 }
 
+impl LabelArgs {
+    /// Arguments that only carry a vehicle choice (for commands that build labels themselves).
+    #[must_use]
+    pub fn for_vehicle(vehicle: Vehicle, wheelbase_m: Option<f64>, steering_ratio: Option<f64>) -> Self {
+        Self {
+            poses: PathBuf::new(),
+            format: PoseFormat::Kitti,
+            times: None,
+            frame: Frame::Ssil,
+            vehicle,
+            wheelbase_m,
+            steering_ratio,
+            max_wheel_angle_deg: None,
+            k: 1,
+            method: Method::Ackermann,
+            min_step_m: 0.1,
+            sensor_offset_right_m: 0.0,
+            curvature: Curvature::MidHeading,
+            wheel_model: WheelModel::Atan,
+            pid_aim_m: 3.5,
+            out: PathBuf::new(),
+        }
+    }
+}
+
 /// Builds the vehicle from the preset and the custom flags.
 pub fn vehicle_params(args: &LabelArgs) -> anyhow::Result<VehicleParams> {
     let mut v = match args.vehicle {

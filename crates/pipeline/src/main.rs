@@ -4,12 +4,14 @@
 //! problem names the file, and the line where there is one), and logs with `RUST_LOG`.
 //! This crate is the only place that prints, installs a tracing subscriber or uses `anyhow`.
 
+mod compare_cmd;
 mod fsio;
 mod inspect_cmd;
 mod label_cmd;
 mod labels_csv;
 mod odometry_cmd;
 mod pipeline_cmd;
+mod scene_odometry;
 mod simulate_cmd;
 
 use std::process::ExitCode;
@@ -26,6 +28,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Pseudo labels against a dataset's measured steering, and the fitted steering ratio.
+    CompareSteering(compare_cmd::CompareArgs),
     /// What a reader makes of one file (LiDAR scan or image), as JSON.
     Inspect(inspect_cmd::InspectArgs),
     /// Pseudo steering labels (h2) from a pose file.
@@ -50,6 +54,7 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::CompareSteering(args) => compare_cmd::run(&args),
         Command::Inspect(args) => inspect_cmd::run(&args),
         Command::Label(args) => label_cmd::run(&args),
         Command::Odometry(args) => odometry_cmd::run(&args),

@@ -175,8 +175,31 @@ enum Source {
     Driving(Box<dyn dataset::DrivingDataset>, usize),
 }
 
+/// Opens a multi-scene dataset for `--dataset nuscenes|a2d2|mcap`.
+pub fn open_driving(
+    kind: ScanDataset,
+    root: &Path,
+    nuscenes_version: &str,
+) -> anyhow::Result<Box<dyn dataset::DrivingDataset>> {
+    Ok(match kind {
+        ScanDataset::Nuscenes => Box::new(dataset_nuscenes::NuscenesDataset::open(
+            root,
+            dataset_nuscenes::NuscenesConfig::new(nuscenes_version),
+        )?),
+        ScanDataset::A2d2 => Box::new(dataset_a2d2::A2d2Dataset::open(
+            root,
+            dataset_a2d2::A2d2Config::new(),
+        )?),
+        ScanDataset::Mcap => Box::new(dataset_mcap::McapDataset::open(
+            root,
+            dataset_mcap::ReaderConfig::ssil(),
+        )?),
+        other => bail!("--dataset {other:?} has no scenes of driving frames (use nuscenes, a2d2 or mcap)"),
+    })
+}
+
 /// The scene index for `--scene` (a name or a 0-based index).
-fn scene_index(ds: &dyn dataset::DrivingDataset, scene: &str, root: &Path) -> anyhow::Result<usize> {
+pub fn scene_index(ds: &dyn dataset::DrivingDataset, scene: &str, root: &Path) -> anyhow::Result<usize> {
     let scenes = ds.scenes();
     if let Some(i) = scenes.iter().position(|s| s.name == scene) {
         return Ok(i);
@@ -199,20 +222,7 @@ impl Source {
                 Self::Pcd(PcdDir::open(&args.root, axes)?)
             }
             ScanDataset::Nuscenes | ScanDataset::A2d2 | ScanDataset::Mcap => {
-                let ds: Box<dyn dataset::DrivingDataset> = match args.dataset {
-                    ScanDataset::Nuscenes => Box::new(dataset_nuscenes::NuscenesDataset::open(
-                        &args.root,
-                        dataset_nuscenes::NuscenesConfig::new(&args.nuscenes_version),
-                    )?),
-                    ScanDataset::A2d2 => Box::new(dataset_a2d2::A2d2Dataset::open(
-                        &args.root,
-                        dataset_a2d2::A2d2Config::new(),
-                    )?),
-                    _ => Box::new(dataset_mcap::McapDataset::open(
-                        &args.root,
-                        dataset_mcap::ReaderConfig::ssil(),
-                    )?),
-                };
+                let ds = open_driving(args.dataset, &args.root, &args.nuscenes_version)?;
                 let scene = scene_index(ds.as_ref(), &args.scene, &args.root)?;
                 for w in &ds.scenes()[scene].warnings {
                     tracing::warn!(scene = %ds.scenes()[scene].name, "{w}");

@@ -14,12 +14,13 @@ use ackermann_geometry::{AckermannConfig, Label, PidConfig, VehicleParams, acker
 use anyhow::{Context as _, bail};
 use clap::Args;
 use dataset::DrivingDataset as _;
-use lidar_odometry::{Odometry, OdometryConfig};
+use lidar_odometry::OdometryConfig;
 use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
-use spatial::{AxisConvention, Pose, Trajectory, text};
+use spatial::{AxisConvention, Pose, text};
 
 use crate::fsio::write_atomic;
 use crate::labels_csv;
+use crate::scene_odometry;
 use crate::simulate_cmd::{SimulateArgs, simulate};
 
 /// Arguments of `ssil pipeline`.
@@ -95,34 +96,15 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
     if n < 10 {
         bail!("{}: only {n} frames", run.bag.display());
     }
-    let mut odom = Odometry::new(OdometryConfig::default())?;
-    let (mut est, mut truth, mut stamps, mut recorded) = (vec![], vec![], vec![], vec![]);
-    let mut vehicle_from_lidar = Pose::identity();
-    let mut degenerate = 0;
-    for i in 0..n {
-        let frame = bag
-            .frame(0, i)
-            .map_err(|e| anyhow::anyhow!("{}: frame {i}: {e}", run.bag.display()))?;
-        let scan = frame
-            .lidar
-            .as_ref()
-            .with_context(|| format!("{}: frame {i} has no LiDAR", run.bag.display()))?;
-        let r = odom.register(scan);
-        degenerate += usize::from(i > 0 && r.degeneracy.is_degenerate());
-        est.push(r.first_from_sensor);
-        vehicle_from_lidar = frame.vehicle_from_lidar.unwrap_or(vehicle_from_lidar);
-        let world_from_vehicle = frame
-            .world_from_vehicle
-            .with_context(|| format!("{}: frame {i} has no ground truth", run.bag.display()))?;
-        truth.push(world_from_vehicle * vehicle_from_lidar);
-        stamps.push(frame.timestamp);
-        recorded.push(frame.steering_wheel_angle_rad);
-    }
-    let first_inv = truth[0].inverse();
-    let truth: Vec<Pose> = truth.iter().map(|p| first_inv * p).collect();
+    let so = scene_odometry::run(&bag, 0, OdometryConfig::default())?;
     let odom_s = t1.elapsed().as_secs_f64();
-    let est_traj = Trajectory::new(est, Some(stamps.clone())).context("odometry poses")?;
-    let true_traj = Trajectory::new(truth, Some(stamps)).context("ground-truth poses")?;
+    let degenerate = so.degenerate.iter().filter(|d| **d).count();
+    let vehicle_from_lidar = so.vehicle_from_lidar.unwrap_or_else(Pose::identity);
+    let recorded = so.measured_steering_rad.clone();
+    let est_traj = so.estimate;
+    let true_traj = so
+        .truth
+        .with_context(|| format!("{}: frames without ground truth", run.bag.display()))?;
     write_atomic(
         &out.join("odometry/poses.tum"),
         text::write_tum(&est_traj).as_bytes(),

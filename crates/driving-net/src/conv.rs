@@ -1,0 +1,601 @@
+//! 2-D convolution in NHWC layout through im2col + one large matmul, as a candle custom op with
+//! its own backward.
+//!
+//! candle 0.11's CPU `conv2d` backward is slow (a loop-nest `conv_transpose2d` for the input
+//! gradient, a dilated convolution for the kernel gradient) and fails when height and width
+//! round differently under the stride. Here:
+//!
+//! * forward: images are processed in parallel (one task per image); each image's output rows
+//!   go in blocks of about 1 MiB of im2col values (`(rows, k·k·c_in)`, columns `(ky, kx, c)`,
+//!   one contiguous copy per kernel row), each block multiplied by the `(k·k·c_in, c_out)`
+//!   weight matrix with candle's matmul (the `gemm` crate), and an epilogue adds the bias and
+//!   applies the ReLU while copying the product out. Blocks stay in L2 for the matmul's packing;
+//!   a strided input (the NCHW-permuted image batch) is first copied to contiguous NHWC once.
+//!   The output is NHWC, so the next layer reads contiguous channel runs and the last layer's
+//!   tokens are a plain reshape.
+//! * backward: per image and block, one pass masks the output gradient by the ReLU and sums the
+//!   bias gradient; im2col is recomputed; the kernel gradient is `dYᵀ · cols`; the input
+//!   gradient, only when the input needs one (never for the images), is `dY · Wᵀ` followed by a
+//!   col2im pass into the image's slice. Per-image partial sums are added in image order, so
+//!   results do not depend on the thread count.
+//!
+//! The op is one graph node: candle's backprop allocates and accumulates a gradient buffer per
+//! node, so fusing bias and ReLU into the convolution also saves two full passes per layer.
+
+use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Storage, Tensor, WithDType};
+use candle_nn::{Init, VarBuilder};
+use cross_attention::ops::Real;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// Kernel size, stride and zero padding of a square convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConvGeometry {
+    /// Kernel height and width.
+    pub kernel: usize,
+    /// Stride in both directions.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub padding: usize,
+}
+
+impl ConvGeometry {
+    /// The output size of one spatial dimension of size `n`, or `None` when the kernel does not
+    /// fit.
+    #[must_use]
+    pub fn out_size(&self, n: usize) -> Option<usize> {
+        let padded = n + 2 * self.padding;
+        if self.stride == 0 || self.kernel == 0 || padded < self.kernel {
+            None
+        } else {
+            Some((padded - self.kernel) / self.stride + 1)
+        }
+    }
+}
+
+/// The NHWC dimensions and strides of an op input.
+#[derive(Debug, Clone, Copy)]
+struct Nhwc {
+    b: usize,
+    h: usize,
+    w: usize,
+    c: usize,
+    strides: [usize; 4],
+    offset: usize,
+}
+
+impl Nhwc {
+    fn of(name: &str, l: &Layout) -> candle_core::Result<Self> {
+        match (l.dims(), l.stride()) {
+            (&[b, h, w, c], &[sb, sh, sw, sc]) => Ok(Self {
+                b,
+                h,
+                w,
+                c,
+                strides: [sb, sh, sw, sc],
+                offset: l.start_offset(),
+            }),
+            (d, _) => candle_core::bail!("{name}: expected a (batch, h, w, c) input, got {d:?}"),
+        }
+    }
+}
+
+/// im2col of output rows `rows` of image `bi`, appended to `dst` (rows of `k·k·c`, rows ordered `(oy, ox)`, columns
+/// `(ky, kx, c)`), reading the input through its strides (so an NCHW-permuted view works) and
+/// writing zeros for padding.
+fn im2col_append<T: WithDType>(
+    dst: &mut Vec<T>,
+    x: &[T],
+    d: Nhwc,
+    (bi, rows): (usize, std::ops::Range<usize>),
+    g: ConvGeometry,
+    ow: usize,
+) {
+    let (k, c) = (g.kernel, d.c);
+    let [sb, sh, sw, sc] = d.strides;
+    // pixels of a row are contiguous runs of channels: one copy per kernel row
+    let runs = sc == 1 && sw == c;
+    for r in rows {
+        let (oy, ox) = (r / ow, r % ow);
+        let x0 = (ox * g.stride).checked_sub(g.padding);
+        let inside = x0.is_some_and(|x0| x0 + k <= d.w);
+        for ky in 0..k {
+            let Some(iy) = (oy * g.stride + ky).checked_sub(g.padding).filter(|&y| y < d.h) else {
+                dst.resize(dst.len() + k * c, T::zero());
+                continue;
+            };
+            if let (true, true, Some(x0)) = (runs, inside, x0) {
+                let base = d.offset + bi * sb + iy * sh + x0 * sw;
+                dst.extend_from_slice(&x[base..base + k * c]);
+                continue;
+            }
+            for kx in 0..k {
+                match (ox * g.stride + kx).checked_sub(g.padding).filter(|&x| x < d.w) {
+                    Some(ix) => {
+                        let base = d.offset + bi * sb + iy * sh + ix * sw;
+                        if sc == 1 {
+                            dst.extend_from_slice(&x[base..base + c]);
+                        } else {
+                            dst.extend((0..c).map(|ci| x[base + ci * sc]));
+                        }
+                    }
+                    None => dst.resize(dst.len() + c, T::zero()),
+                }
+            }
+        }
+    }
+}
+
+/// col2im of a block of rows starting at output row `r0` of one image: the adjoint of
+/// [`im2col_append`], adding `(rows, k·k·c)` into the contiguous `(h, w, c)` buffer `img`.
+fn col2im_rows<T: WithDType>(
+    img: &mut [T],
+    cols: &[T],
+    r0: usize,
+    (h, w, c): (usize, usize, usize),
+    g: ConvGeometry,
+    ow: usize,
+) {
+    let k = g.kernel;
+    let cols_per_row = k * k * c;
+    for (r, row) in cols.chunks_exact(cols_per_row).enumerate() {
+        let (oy, ox) = ((r0 + r) / ow, (r0 + r) % ow);
+        let x0 = (ox * g.stride).checked_sub(g.padding);
+        let inside = x0.is_some_and(|x0| x0 + k <= w);
+        for ky in 0..k {
+            let Some(iy) = (oy * g.stride + ky).checked_sub(g.padding).filter(|&y| y < h) else {
+                continue;
+            };
+            let src_row = &row[ky * k * c..(ky + 1) * k * c];
+            if let (true, Some(x0)) = (inside, x0) {
+                // the kernel row's pixels are one contiguous run of the image row
+                let dst = &mut img[(iy * w + x0) * c..(iy * w + x0 + k) * c];
+                for (dv, &sv) in dst.iter_mut().zip(src_row) {
+                    *dv += sv;
+                }
+                continue;
+            }
+            for kx in 0..k {
+                let Some(ix) = (ox * g.stride + kx).checked_sub(g.padding).filter(|&x| x < w) else {
+                    continue;
+                };
+                let dst = &mut img[(iy * w + ix) * c..][..c];
+                for (dv, &sv) in dst.iter_mut().zip(&src_row[kx * c..(kx + 1) * c]) {
+                    *dv += sv;
+                }
+            }
+        }
+    }
+}
+
+fn output_dims(name: &str, d: Nhwc, g: ConvGeometry) -> candle_core::Result<(usize, usize)> {
+    match (g.out_size(d.h), g.out_size(d.w)) {
+        (Some(oh), Some(ow)) => Ok((oh, ow)),
+        _ => candle_core::bail!(
+            "{name}: kernel {} does not fit a {}×{} input with padding {}",
+            g.kernel,
+            d.h,
+            d.w,
+            g.padding
+        ),
+    }
+}
+
+/// The fused convolution op: `(x (b, h, w, c_in), weight (c_out, c_in, k, k), bias (c_out,))` →
+/// `act(conv(x) + bias)` `(b, oh, ow, c_out)`.
+#[derive(Debug, Clone, Copy)]
+struct ConvOp {
+    geometry: ConvGeometry,
+    relu: bool,
+}
+
+/// The contiguous `(c_out, c_in, k, k)` weight as the `(k·k·c_in, c_out)` matrix matching
+/// im2col's column order.
+fn weight_matrix_of<T: WithDType>(w: &[T], c_out: usize, c_in: usize, k: usize) -> Vec<T> {
+    let mut m = vec![T::zero(); w.len()];
+    for o in 0..c_out {
+        for ci in 0..c_in {
+            for ky in 0..k {
+                for kx in 0..k {
+                    m[((ky * k + kx) * c_in + ci) * c_out + o] = w[((o * c_in + ci) * k + ky) * k + kx];
+                }
+            }
+        }
+    }
+    m
+}
+
+/// Reads the contiguous data of a CPU tensor.
+fn with_slice<T: WithDType, R>(
+    t: &Tensor,
+    f: impl FnOnce(&[T]) -> candle_core::Result<R>,
+) -> candle_core::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*storage else {
+        candle_core::bail!("ssil-conv2d: CPU tensors only");
+    };
+    let Some((start, end)) = layout.contiguous_offsets() else {
+        candle_core::bail!("ssil-conv2d: expected a contiguous tensor");
+    };
+    f(&T::cpu_storage_as_slice(cpu)?[start..end])
+}
+
+/// A contiguous NHWC copy of a strided input (an NCHW-permuted image batch), so im2col copies
+/// whole kernel rows; `None` when the input is already contiguous.
+fn contiguous_nhwc<T: WithDType>(x: &[T], d: Nhwc) -> Option<(Vec<T>, Nhwc)> {
+    let [sb, sh, sw, sc] = d.strides;
+    if sc == 1 && sw == d.c && sh == d.w * d.c {
+        return None;
+    }
+    let image = d.h * d.w * d.c;
+    let mut out = vec![T::zero(); d.b * image];
+    if image > 0 {
+        out.par_chunks_mut(image).enumerate().for_each(|(bi, img)| {
+            for (p, px) in img.chunks_exact_mut(d.c).enumerate() {
+                let (y, xx) = (p / d.w, p % d.w);
+                let base = d.offset + bi * sb + y * sh + xx * sw;
+                for (ci, v) in px.iter_mut().enumerate() {
+                    *v = x[base + ci * sc];
+                }
+            }
+        });
+    }
+    let nd = Nhwc {
+        strides: [image, d.w * d.c, d.c, 1],
+        offset: 0,
+        ..d
+    };
+    Some((out, nd))
+}
+
+/// Values per im2col block: 256 K (1 MiB in f32), so a block is still in L2 when the matmul
+/// packs it (measured: 1.5–2× faster per layer than whole-image or whole-batch buffers).
+const BLOCK: usize = 256 << 10;
+
+/// Rows of one im2col block of about `target` values.
+fn block_rows(row_len: usize, target: usize) -> usize {
+    (target / row_len.max(1)).max(16)
+}
+
+/// Forward, one task per image, each image in blocks of rows: im2col of the block, one matmul,
+/// and the bias + ReLU epilogue written while copying the product out.
+fn conv_forward<T: Real>(
+    op: &ConvOp,
+    x: &[T],
+    d: Nhwc,
+    w: &[T],
+    bias: &[T],
+) -> candle_core::Result<(Vec<T>, Shape)> {
+    let g = op.geometry;
+    let (oh, ow) = output_dims("ssil-conv2d", d, g)?;
+    let c_out = bias.len();
+    let kk = g.kernel * g.kernel * d.c;
+    let wm = Tensor::from_vec(
+        weight_matrix_of(w, c_out, d.c, g.kernel),
+        (kk, c_out),
+        &Device::Cpu,
+    )?;
+    let rows = oh * ow;
+    let shape = Shape::from((d.b, oh, ow, c_out));
+    let mut out = vec![T::zero(); d.b * rows * c_out];
+    if out.is_empty() {
+        return Ok((out, shape));
+    }
+    let block = block_rows(kk, BLOCK);
+    let packed = contiguous_nhwc(x, d);
+    let (x, d) = match &packed {
+        Some((v, nd)) => (v.as_slice(), *nd),
+        None => (x, d),
+    };
+    out.par_chunks_mut(rows * c_out)
+        .enumerate()
+        .try_for_each(|(bi, img)| -> candle_core::Result<()> {
+            for (blk, dst) in img.chunks_mut(block * c_out).enumerate() {
+                let n = dst.len() / c_out;
+                let mut cols = Vec::with_capacity(n * kk);
+                im2col_append(&mut cols, x, d, (bi, blk * block..blk * block + n), g, ow);
+                let y = Tensor::from_vec(cols, (n, kk), &Device::Cpu)?.matmul(&wm)?;
+                with_slice::<T, _>(&y, |src| {
+                    for (drow, srow) in dst.chunks_exact_mut(c_out).zip(src.chunks_exact(c_out)) {
+                        for ((o, &v), &b) in drow.iter_mut().zip(srow).zip(bias) {
+                            let v = v + b;
+                            *o = if op.relu && v < T::zero() { T::zero() } else { v };
+                        }
+                    }
+                    Ok(())
+                })?;
+            }
+            Ok(())
+        })?;
+    Ok((out, shape))
+}
+
+/// The gradients of one convolution: input (when needed), kernel `(c_out, c_in, k, k)`, bias.
+type ConvGrads<T> = (Option<Vec<T>>, Vec<T>, Vec<T>);
+
+/// Backward, one task per image, each image in the forward's row blocks: the ReLU mask and bias
+/// gradient of the block, im2col recomputed, the kernel gradient `colsᵀ · dY`, and when
+/// `need_dx` the input gradient `dY · Wᵀ` scattered by col2im into the image's slice. Per-image
+/// partial sums are added in image order afterwards (deterministic).
+#[allow(clippy::too_many_arguments)]
+fn conv_backward<T: Real>(
+    g: ConvGeometry,
+    x: &[T],
+    d: Nhwc,
+    w: &[T],
+    grad: &[T],
+    res: Option<&[T]>,
+    c_out: usize,
+    need_dx: bool,
+) -> candle_core::Result<ConvGrads<T>> {
+    let (oh, ow) = output_dims("ssil-conv2d", d, g)?;
+    let k = g.kernel;
+    let kk = k * k * d.c;
+    let rows = oh * ow;
+    let wm = Tensor::from_vec(weight_matrix_of(w, c_out, d.c, k), (kk, c_out), &Device::Cpu)?;
+    let wmt = wm.t()?;
+    let image = d.h * d.w * d.c;
+    let block = block_rows(kk, BLOCK);
+    let packed = contiguous_nhwc(x, d);
+    let (x, d) = match &packed {
+        Some((v, nd)) => (v.as_slice(), *nd),
+        None => (x, d),
+    };
+    let task = |bi: usize, mut dst: Option<&mut [T]>| -> candle_core::Result<(Vec<T>, Vec<T>)> {
+        let mut dw_sum = vec![T::zero(); kk * c_out];
+        let mut db = vec![T::zero(); c_out];
+        let mut r0 = 0;
+        while r0 < rows {
+            let n = block.min(rows - r0);
+            let span = (bi * rows + r0) * c_out..(bi * rows + r0 + n) * c_out;
+            let mut dy = grad[span.clone()].to_vec();
+            match res {
+                Some(res) => {
+                    for (grow, rrow) in dy.chunks_exact_mut(c_out).zip(res[span].chunks_exact(c_out)) {
+                        for ((gv, &rv), acc) in grow.iter_mut().zip(rrow).zip(db.iter_mut()) {
+                            if rv <= T::zero() {
+                                *gv = T::zero();
+                            }
+                            *acc += *gv;
+                        }
+                    }
+                }
+                None => {
+                    for grow in dy.chunks_exact(c_out) {
+                        for (&gv, acc) in grow.iter().zip(db.iter_mut()) {
+                            *acc += gv;
+                        }
+                    }
+                }
+            }
+            let dy = Tensor::from_vec(dy, (n, c_out), &Device::Cpu)?;
+            let mut cols = Vec::with_capacity(n * kk);
+            im2col_append(&mut cols, x, d, (bi, r0..r0 + n), g, ow);
+            let cols = Tensor::from_vec(cols, (n, kk), &Device::Cpu)?;
+            let dw = dy.t()?.matmul(&cols)?;
+            with_slice::<T, _>(&dw, |s| {
+                // dw is (c_out, k·k·c_in): accumulate transposed into (k·k·c_in, c_out)
+                for (o, row) in s.chunks_exact(kk).enumerate() {
+                    for (j, &v) in row.iter().enumerate() {
+                        dw_sum[j * c_out + o] += v;
+                    }
+                }
+                Ok(())
+            })?;
+            if let Some(dst) = dst.as_deref_mut() {
+                let dcols = dy.matmul(&wmt)?;
+                with_slice::<T, _>(&dcols, |src| {
+                    col2im_rows(dst, src, r0, (d.h, d.w, d.c), g, ow);
+                    Ok(())
+                })?;
+            }
+            r0 += n;
+        }
+        Ok((dw_sum, db))
+    };
+    let mut dx = if need_dx {
+        vec![T::zero(); d.b * image]
+    } else {
+        Vec::new()
+    };
+    let partials: Vec<(Vec<T>, Vec<T>)> = if need_dx && image > 0 {
+        dx.par_chunks_mut(image)
+            .enumerate()
+            .map(|(bi, dst)| task(bi, Some(dst)))
+            .collect::<candle_core::Result<_>>()?
+    } else {
+        (0..d.b)
+            .into_par_iter()
+            .map(|bi| task(bi, None))
+            .collect::<candle_core::Result<_>>()?
+    };
+    let mut sum = vec![T::zero(); kk * c_out];
+    let mut db = vec![T::zero(); c_out];
+    for (pw, pb) in partials {
+        for (a, v) in sum.iter_mut().zip(pw) {
+            *a += v;
+        }
+        for (a, v) in db.iter_mut().zip(pb) {
+            *a += v;
+        }
+    }
+    // back from the (k·k·c_in, c_out) matrix to (c_out, c_in, k, k)
+    let mut dw = vec![T::zero(); kk * c_out];
+    for o in 0..c_out {
+        for ci in 0..d.c {
+            for ky in 0..k {
+                for kx in 0..k {
+                    dw[((o * d.c + ci) * k + ky) * k + kx] = sum[((ky * k + kx) * d.c + ci) * c_out + o];
+                }
+            }
+        }
+    }
+    Ok((need_dx.then_some(dx), dw, db))
+}
+
+impl CustomOp3 for ConvOp {
+    fn name(&self) -> &'static str {
+        "ssil-conv2d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let d = Nhwc::of(self.name(), l1)?;
+        let w_dims = l2.dims();
+        if w_dims.len() != 4
+            || w_dims[1] != d.c
+            || w_dims[2] != self.geometry.kernel
+            || w_dims[3] != self.geometry.kernel
+        {
+            candle_core::bail!("{}: weight {w_dims:?} does not fit c_in {}", self.name(), d.c);
+        }
+        let (Some((w0, w1)), Some((b0, b1))) = (l2.contiguous_offsets(), l3.contiguous_offsets()) else {
+            candle_core::bail!("{}: weight and bias must be contiguous", self.name());
+        };
+        if b1 - b0 != w_dims[0] {
+            candle_core::bail!("{}: bias length does not match c_out", self.name());
+        }
+        match (s1, s2, s3) {
+            (CpuStorage::F32(x), CpuStorage::F32(w), CpuStorage::F32(b)) => {
+                let (out, shape) = conv_forward(self, x, d, &w[w0..w1], &b[b0..b1])?;
+                Ok((CpuStorage::F32(out), shape))
+            }
+            (CpuStorage::F64(x), CpuStorage::F64(w), CpuStorage::F64(b)) => {
+                let (out, shape) = conv_forward(self, x, d, &w[w0..w1], &b[b0..b1])?;
+                Ok((CpuStorage::F64(out), shape))
+            }
+            _ => candle_core::bail!("{}: only f32 and f64 (all inputs alike)", self.name()),
+        }
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let w = w.contiguous()?;
+        let c_out = w.dim(0)?;
+        let need_dx = x.track_op();
+        let device = Device::Cpu;
+        let (xs, xl) = x.storage_and_layout();
+        let Storage::Cpu(xs) = &*xs else {
+            candle_core::bail!("{}: CPU only", self.name());
+        };
+        let d = Nhwc::of(self.name(), xl)?;
+        let g = self.geometry;
+        let relu = self.relu;
+        macro_rules! run {
+            ($t:ty, $x:expr) => {{
+                let (dx, dw, db) = with_slice::<$t, _>(&w, |w| {
+                    with_slice::<$t, _>(&grad, |gr| {
+                        if relu {
+                            with_slice::<$t, _>(res, |r| {
+                                conv_backward(g, $x, d, w, gr, Some(r), c_out, need_dx)
+                            })
+                        } else {
+                            conv_backward(g, $x, d, w, gr, None, c_out, need_dx)
+                        }
+                    })
+                })?;
+                (
+                    dx.map(|v| Tensor::from_vec(v, (d.b, d.h, d.w, d.c), &device))
+                        .transpose()?,
+                    Tensor::from_vec(dw, w.shape(), &device)?,
+                    Tensor::from_vec(db, c_out, &device)?,
+                )
+            }};
+        }
+        let (dx, dw, db) = match xs {
+            CpuStorage::F32(x) => run!(f32, x),
+            CpuStorage::F64(x) => run!(f64, x),
+            _ => candle_core::bail!("{}: only f32 and f64", self.name()),
+        };
+        Ok((dx, Some(dw), Some(db)))
+    }
+}
+
+/// A convolution layer over NHWC tensors with PyTorch's parameter layout.
+///
+/// Parameters: `weight` `(c_out, c_in, k, k)`, `bias` `(c_out,)`, both initialised
+/// U(−1/√fan_in, 1/√fan_in) as `torch.nn.Conv2d` does.
+#[derive(Debug, Clone)]
+pub struct Conv2d {
+    weight: Tensor,
+    bias: Tensor,
+    geometry: ConvGeometry,
+}
+
+impl Conv2d {
+    /// Builds the layer under `vb` (names `weight`, `bias`).
+    ///
+    /// # Errors
+    /// When the variable store refuses the shapes or the geometry is empty.
+    pub fn new(c_in: usize, c_out: usize, geometry: ConvGeometry, vb: VarBuilder) -> Result<Self> {
+        if geometry.kernel == 0 || geometry.stride == 0 || c_in == 0 || c_out == 0 {
+            return Err(Error::Config(format!(
+                "convolution {c_in}→{c_out} with {geometry:?}"
+            )));
+        }
+        let fan_in = c_in * geometry.kernel * geometry.kernel;
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        let init = Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let k = geometry.kernel;
+        let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", init)?;
+        let bias = vb.get_with_hints(c_out, "bias", init)?;
+        Ok(Self {
+            weight,
+            bias,
+            geometry,
+        })
+    }
+
+    /// The geometry.
+    #[must_use]
+    pub fn geometry(&self) -> ConvGeometry {
+        self.geometry
+    }
+
+    /// `x` `(batch, h, w, c_in)` (any strides) → `(batch, oh, ow, c_out)`, ReLU applied when
+    /// `relu`.
+    ///
+    /// # Errors
+    /// On a wrong shape or a kernel that does not fit.
+    pub fn forward(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
+        conv2d_nhwc(x, &self.weight, &self.bias, self.geometry, relu)
+    }
+}
+
+/// The convolution op on its own: `x` `(batch, h, w, c_in)` (any strides), `weight`
+/// `(c_out, c_in, k, k)`, `bias` `(c_out,)` → `act(conv(x) + bias)` `(batch, oh, ow, c_out)`.
+///
+/// # Errors
+/// On a wrong shape, a kernel that does not fit, or a dtype other than `f32`/`f64`.
+pub fn conv2d_nhwc(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    geometry: ConvGeometry,
+    relu: bool,
+) -> Result<Tensor> {
+    Ok(x.apply_op3(
+        &weight.contiguous()?,
+        &bias.contiguous()?,
+        ConvOp { geometry, relu },
+    )?)
+}

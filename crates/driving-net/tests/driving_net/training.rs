@@ -1,0 +1,245 @@
+//! The training loop: overfitting, determinism, resume, weights, best checkpoint, events.
+
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+
+use driving_net::{
+    ConditioningConfig, Event, ImageShape, InMemorySamples, Labels, LrSchedule, Model, NetConfig,
+    SampleSource, TrainConfig, Trainer, evaluate_mse,
+};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+
+use crate::nets::{tiny_conditionings, tiny_config, tiny_pilotnet};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// `n` random images; the target depends on the image's mean brightness and the instruction.
+fn dataset(shape: ImageShape, n: usize, seed: u64) -> InMemorySamples {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut s = InMemorySamples::new(shape);
+    for i in 0..n {
+        let img: Vec<f32> = (0..shape.len())
+            .map(|_| rng.next_u32() as f32 / u32::MAX as f32 - 0.5)
+            .collect();
+        let mean = img.iter().sum::<f32>() / img.len() as f32;
+        let instruction = i % 4;
+        let target = 4.0 * mean + [0.0, -0.5, 0.5, 0.2][instruction];
+        s.push(
+            &img,
+            Labels {
+                instruction,
+                target,
+                weight: 1.0,
+            },
+        )
+        .unwrap();
+    }
+    s
+}
+
+fn config(epochs: usize, batch: usize, lr: f64) -> TrainConfig {
+    let mut c = TrainConfig::quick();
+    c.epochs = epochs;
+    c.batch_size = batch;
+    c.optimizer.lr = lr;
+    c.optimizer.weight_decay = 0.0;
+    c.schedule = LrSchedule::Constant;
+    c.checkpoint_every_steps = None;
+    c.eval_batch_size = 8;
+    c
+}
+
+fn caca_net() -> NetConfig {
+    tiny_config(tiny_pilotnet(), tiny_conditionings()[3].1.clone())
+}
+
+fn bits(model: &Model) -> Vec<(String, Vec<u32>)> {
+    model
+        .params()
+        .tensors()
+        .unwrap()
+        .into_iter()
+        .map(|(k, t)| {
+            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            (k, v.into_iter().map(f32::to_bits).collect())
+        })
+        .collect()
+}
+
+fn no_events(_: &Event) -> ControlFlow<()> {
+    ControlFlow::Continue(())
+}
+
+#[test]
+fn overfits_a_tiny_dataset() {
+    let net = caca_net();
+    let data = dataset(net.backbone.input(), 16, 1);
+    let mut trainer = Trainer::new(&net, config(60, 8, 2e-3)).unwrap();
+    let before = evaluate_mse(trainer.model(), &data, 16).unwrap();
+    let report = trainer.fit(&data, Some(&data), &mut no_events).unwrap();
+    let after = evaluate_mse(trainer.model(), &data, 16).unwrap();
+    assert!(report.completed);
+    assert_eq!(report.global_step, 120);
+    assert!(after < 0.01 && after < before / 10.0, "mse {before} → {after}");
+}
+
+#[test]
+fn same_seed_trains_to_the_same_weights() {
+    let net = caca_net();
+    let data = dataset(net.backbone.input(), 12, 2);
+    let run = |seed: u64| {
+        let mut c = config(2, 4, 1e-3);
+        c.seed = seed;
+        let mut t = Trainer::new(&net, c).unwrap();
+        t.fit(&data, None, &mut no_events).unwrap();
+        bits(t.model())
+    };
+    let a = run(5);
+    assert_eq!(a, run(5));
+    assert_ne!(a, run(6));
+}
+
+#[test]
+fn resume_after_interruption_continues_identically() {
+    let net = tiny_config(tiny_pilotnet(), ConditioningConfig::Selection);
+    let data = dataset(net.backbone.input(), 10, 3);
+    let val = dataset(net.backbone.input(), 6, 4);
+    let mut cfg = config(3, 4, 1e-3);
+    cfg.schedule = LrSchedule::WarmupCosine {
+        warmup_steps: 2,
+        final_fraction: 0.1,
+    };
+    cfg.optimizer.weight_decay = 0.01;
+    cfg.checkpoint_every_steps = Some(2);
+
+    let mut full = Trainer::new(&net, cfg.clone()).unwrap();
+    let full_report = full.fit(&data, Some(&val), &mut no_events).unwrap();
+
+    let dir = tmp("driving-net-resume");
+    let mut first = Trainer::new(&net, cfg).unwrap().with_checkpoint_dir(&dir);
+    // 3 steps per epoch: stop in the middle of the second epoch
+    let mut stop_at_5 = |e: &Event| match e {
+        Event::Step(s) if s.global_step == 5 => ControlFlow::Break(()),
+        _ => ControlFlow::Continue(()),
+    };
+    let partial = first.fit(&data, Some(&val), &mut stop_at_5).unwrap();
+    assert!(!partial.completed);
+    assert_eq!(partial.global_step, 5);
+    drop(first);
+
+    let mut resumed = Trainer::resume(&dir).unwrap();
+    let report = resumed.fit(&data, Some(&val), &mut no_events).unwrap();
+    assert!(report.completed);
+    assert_eq!(report.global_step, full_report.global_step);
+    assert_eq!(report.history, full_report.history);
+    assert_eq!(bits(resumed.model()), bits(full.model()));
+    // the best epoch's weights are kept and reproduce its validation error
+    let (best_epoch, best_mse) = report.best.unwrap();
+    assert!(report.history[best_epoch].best);
+    let best = Model::load(&dir.join("best.safetensors")).unwrap();
+    let again = evaluate_mse(&best, &val, 8).unwrap();
+    assert!(
+        (again - best_mse).abs() <= 1e-9 * best_mse.max(1.0),
+        "{again} vs {best_mse}"
+    );
+    assert_eq!(
+        bits(&Model::load(&dir.join("model.safetensors")).unwrap()),
+        bits(resumed.model())
+    );
+}
+
+#[test]
+fn flagged_labels_count_less() {
+    // the same image twice with contradicting targets: the weighted optimum is
+    // (1·1 + 0.25·(−1)) / 1.25 = 0.6, the unweighted one 0
+    let net = tiny_config(tiny_pilotnet(), ConditioningConfig::None);
+    let shape = net.backbone.input();
+    let img: Vec<f32> = (0..shape.len()).map(|i| (i % 7) as f32 / 7.0 - 0.5).collect();
+    let mut data = InMemorySamples::new(shape);
+    data.push(
+        &img,
+        Labels {
+            instruction: 0,
+            target: 1.0,
+            weight: 1.0,
+        },
+    )
+    .unwrap();
+    data.push(
+        &img,
+        Labels {
+            instruction: 0,
+            target: -1.0,
+            weight: 0.25,
+        },
+    )
+    .unwrap();
+    let predict = |use_weights: bool| {
+        let mut c = config(150, 2, 3e-3);
+        c.use_sample_weights = use_weights;
+        let mut t = Trainer::new(&net, c).unwrap();
+        t.fit(&data, None, &mut no_events).unwrap();
+        t.model().predict_pixels(&img, &[0]).unwrap()[0]
+    };
+    let weighted = predict(true);
+    let unweighted = predict(false);
+    assert!((weighted - 0.6).abs() < 0.05, "weighted {weighted}");
+    assert!(unweighted.abs() < 0.05, "unweighted {unweighted}");
+}
+
+#[test]
+fn events_report_progress_and_errors_are_values() {
+    let net = caca_net();
+    let data = dataset(net.backbone.input(), 9, 5);
+    let mut steps = 0;
+    let mut epochs = Vec::new();
+    let mut t = Trainer::new(&net, config(2, 4, 1e-3)).unwrap();
+    let report = t
+        .fit(&data, None, &mut |e| {
+            match e {
+                Event::Step(s) => {
+                    steps += 1;
+                    assert_eq!(s.steps_per_epoch, 3);
+                    assert!(s.loss.is_finite());
+                }
+                Event::Epoch(s) => epochs.push(s.epoch),
+            }
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+    assert_eq!((steps, epochs), (6, vec![0, 1]));
+    assert!(report.history.iter().all(|h| h.val_mse.is_none() && !h.best));
+    let empty = InMemorySamples::new(net.backbone.input());
+    assert!(t.fit(&empty, None, &mut no_events).is_err());
+    assert!(Trainer::new(&net, config(1, 0, 1e-3)).is_err());
+    assert!(data.len() == 9 && !data.is_empty());
+    let mut bad = InMemorySamples::new(net.backbone.input());
+    assert!(
+        bad.push(
+            &[0.0; 3],
+            Labels {
+                instruction: 0,
+                target: 0.0,
+                weight: 1.0
+            }
+        )
+        .is_err()
+    );
+    let img = vec![0.0; net.backbone.input().len()];
+    assert!(
+        bad.push(
+            &img,
+            Labels {
+                instruction: 0,
+                target: 0.0,
+                weight: -1.0
+            }
+        )
+        .is_err()
+    );
+}
