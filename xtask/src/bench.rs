@@ -293,7 +293,7 @@ fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
         ("PilotNet inference", "inference", "pilotnet_b1", "pilotnet_b1"),
     ] {
         let o = ours(group, bench)?;
-        let p = peer[key]["median_ms"]
+        let p = peer["median_ms"][key]
             .as_f64()
             .with_context(|| format!("peer output lacks {key}"))?;
         table.push_str(&format!("| {name} | {o:.1} | {p:.1} | {:.2} |\n", o / p));
