@@ -12,7 +12,7 @@ use lidar_odometry::OdometryConfig;
 use serde::Serialize;
 
 use crate::fsio::write_atomic;
-use crate::label_cmd::{LabelArgs, Vehicle, vehicle_params};
+use crate::label_cmd::{Vehicle, vehicle_from_flags};
 use crate::odometry_cmd::{ScanDataset, open_driving, scene_index};
 use crate::scene_odometry;
 
@@ -116,11 +116,7 @@ pub fn compare(pairs: &[(f64, f64, f64)], assumed_ratio: f64) -> anyhow::Result<
 
 /// Runs `ssil compare-steering`.
 pub fn run(args: &CompareArgs) -> anyhow::Result<()> {
-    let vehicle = vehicle_params(&LabelArgs::for_vehicle(
-        args.vehicle,
-        args.wheelbase_m,
-        args.steering_ratio,
-    ))?;
+    let vehicle = vehicle_from_flags(args.vehicle, args.wheelbase_m, args.steering_ratio, None)?;
     let ds = open_driving(args.dataset, &args.root, &args.nuscenes_version)?;
     let scene = scene_index(ds.as_ref(), &args.scene, &args.root)?;
     let so = scene_odometry::run(ds.as_ref(), scene, OdometryConfig::default())?;

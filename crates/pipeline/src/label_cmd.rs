@@ -138,42 +138,33 @@ pub struct LabelArgs {
     pub out: PathBuf,
 }
 
-impl LabelArgs {
-    /// Arguments that only carry a vehicle choice (for commands that build labels themselves).
-    #[must_use]
-    pub fn for_vehicle(vehicle: Vehicle, wheelbase_m: Option<f64>, steering_ratio: Option<f64>) -> Self {
-        Self {
-            poses: PathBuf::new(),
-            format: PoseFormat::Kitti,
-            times: None,
-            frame: Frame::Ssil,
-            vehicle,
-            wheelbase_m,
-            steering_ratio,
-            max_wheel_angle_deg: None,
-            k: 1,
-            method: Method::Ackermann,
-            min_step_m: 0.1,
-            sensor_offset_right_m: 0.0,
-            curvature: Curvature::MidHeading,
-            wheel_model: WheelModel::Atan,
-            pid_aim_m: 3.5,
-            out: PathBuf::new(),
-        }
-    }
-}
-
 /// Builds the vehicle from the preset and the custom flags.
 pub fn vehicle_params(args: &LabelArgs) -> anyhow::Result<VehicleParams> {
-    let mut v = match args.vehicle {
+    vehicle_from_flags(
+        args.vehicle,
+        args.wheelbase_m,
+        args.steering_ratio,
+        args.max_wheel_angle_deg,
+    )
+}
+
+/// A preset, or a custom vehicle from `--wheelbase-m` and `--steering-ratio`; presets refuse
+/// those flags (they are fixed); `--max-wheel-angle-deg` overrides either.
+pub fn vehicle_from_flags(
+    vehicle: Vehicle,
+    wheelbase_m: Option<f64>,
+    steering_ratio: Option<f64>,
+    max_wheel_angle_deg: Option<f64>,
+) -> anyhow::Result<VehicleParams> {
+    let mut v = match vehicle {
         Vehicle::Custom => {
-            let (Some(wb), Some(ratio)) = (args.wheelbase_m, args.steering_ratio) else {
+            let (Some(wb), Some(ratio)) = (wheelbase_m, steering_ratio) else {
                 bail!("--vehicle custom needs --wheelbase-m and --steering-ratio");
             };
             VehicleParams::custom(wb, ratio, 35f64.to_radians()).map_err(anyhow::Error::msg)?
         }
         preset => {
-            if args.wheelbase_m.is_some() || args.steering_ratio.is_some() {
+            if wheelbase_m.is_some() || steering_ratio.is_some() {
                 bail!("--wheelbase-m and --steering-ratio are for --vehicle custom; presets are fixed");
             }
             let name = preset
@@ -183,7 +174,7 @@ pub fn vehicle_params(args: &LabelArgs) -> anyhow::Result<VehicleParams> {
             VehicleParams::preset(&name).with_context(|| format!("unknown preset {name}"))?
         }
     };
-    if let Some(deg) = args.max_wheel_angle_deg {
+    if let Some(deg) = max_wheel_angle_deg {
         v.max_wheel_angle_rad = deg.to_radians();
     }
     v.validate().map_err(anyhow::Error::msg)?;
