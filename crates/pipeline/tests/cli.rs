@@ -237,6 +237,39 @@ fn pipeline_writes_its_report() {
         v["topics"]["/lidar/points"]["schema"],
         "sensor_msgs/msg/PointCloud2"
     );
+    // The same bag through `ssil odometry --dataset mcap`: one pose per sweep, with stats.
+    let poses = dir.0.join("odom.txt");
+    let stats = dir.0.join("stats.json");
+    let o = ssil(&[
+        "odometry",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bag),
+        "--out",
+        s(&poses),
+        "--stats",
+        s(&stats),
+        "--format",
+        "tum",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read_to_string(&poses).unwrap().lines().count(), 30);
+    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert_eq!(stats["frames"].as_array().map(Vec::len), Some(30));
+    let o = ssil(&[
+        "odometry",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bag),
+        "--scene",
+        "7",
+        "--out",
+        s(&poses),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no scene `7`"));
 }
 
 #[test]
