@@ -70,6 +70,18 @@ pub struct Comparison {
     pub assumed_steering_ratio: f64,
 }
 
+/// Mean squared error and sign agreement of `(pseudo, measured)` steering-wheel angles; signs
+/// count only where `|measured| > 0.05 rad` (near zero the sign is noise).
+#[must_use]
+pub fn mse_and_sign_agreement(pairs: impl Iterator<Item = (f64, f64)> + Clone) -> (f64, f64) {
+    let (n, se) = pairs
+        .clone()
+        .fold((0usize, 0.0), |(n, se), (p, m)| (n + 1, se + (p - m).powi(2)));
+    let signed: Vec<(f64, f64)> = pairs.filter(|(_, m)| m.abs() > 0.05).collect();
+    let agree = signed.iter().filter(|(p, m)| p.signum() == m.signum()).count();
+    (se / n.max(1) as f64, agree as f64 / signed.len().max(1) as f64)
+}
+
 /// Computes the comparison from pairs `(δ_pseudo_rad, sw_pseudo_rad, sw_measured_rad)`.
 pub fn compare(pairs: &[(f64, f64, f64)], assumed_ratio: f64) -> anyhow::Result<Comparison> {
     let n = pairs.len();
@@ -77,7 +89,7 @@ pub fn compare(pairs: &[(f64, f64, f64)], assumed_ratio: f64) -> anyhow::Result<
         bail!("only {n} frames have both a valid pseudo label and a measured steering angle");
     }
     let nf = n as f64;
-    let mse = pairs.iter().map(|(_, p, m)| (p - m).powi(2)).sum::<f64>() / nf;
+    let (mse, sign_agreement) = mse_and_sign_agreement(pairs.iter().map(|t| (t.1, t.2)));
     let (mp, mm) = (
         pairs.iter().map(|t| t.1).sum::<f64>() / nf,
         pairs.iter().map(|t| t.2).sum::<f64>() / nf,
@@ -92,9 +104,6 @@ pub fn compare(pairs: &[(f64, f64, f64)], assumed_ratio: f64) -> anyhow::Result<
     } else {
         0.0
     };
-    let signed: Vec<_> = pairs.iter().filter(|t| t.2.abs() > 0.05).collect();
-    let sign_agreement =
-        signed.iter().filter(|t| t.1.signum() == t.2.signum()).count() as f64 / signed.len().max(1) as f64;
     let sdd = pairs.iter().map(|t| t.0 * t.0).sum::<f64>();
     if sdd <= 0.0 {
         bail!("the drive is straight: a steering ratio cannot be fitted");

@@ -1,4 +1,4 @@
-//! File helpers: reading with the path in the error, writing atomically.
+//! File helpers (reading with the path in the error, writing atomically) and the progress bar.
 
 use std::path::{Path, PathBuf};
 
@@ -31,4 +31,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     tmp.set_file_name(format!(".{name}.tmp-{}", std::process::id()));
     std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot move into place", path.display()))
+}
+
+/// The progress bar of long commands: `{prefix} [bar] pos/len unit, rate, eta` on stderr
+/// (hidden when stderr is not a terminal).
+pub fn progress_bar(len: usize, unit: &str, prefix: String) -> indicatif::ProgressBar {
+    let template = format!("{{prefix}} [{{bar:40}}] {{pos}}/{{len}} {unit}, {{per_sec}}, eta {{eta}}");
+    let bar = indicatif::ProgressBar::new(len as u64).with_style(
+        indicatif::ProgressStyle::with_template(&template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(prefix);
+    bar
 }

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use spatial::metrics::{Delta, rpe};
 use spatial::{AxisConvention, Pose, Timestamp, Trajectory, text};
 
-use crate::fsio::{read_text, write_atomic};
+use crate::fsio::{progress_bar, read_text, write_atomic};
 use crate::label_cmd::{Frame, PoseFormat};
 
 /// Datasets with LiDAR sweeps.
@@ -314,13 +314,7 @@ pub fn run(args: &OdometryArgs) -> anyhow::Result<()> {
         bail!("{}: no scans", args.root.display());
     }
     let mut odom = Odometry::new(cfg.clone())?;
-    let bar = indicatif::ProgressBar::new(n as u64).with_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix} [{bar:40}] {pos}/{len} scans, {per_sec}, eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    bar.set_prefix("odometry");
+    let bar = progress_bar(n, "scans", "odometry".to_owned());
     let mut poses: Vec<Pose> = Vec::with_capacity(n);
     let mut stamps: Vec<Option<Timestamp>> = Vec::with_capacity(n);
     let mut frames = Vec::with_capacity(n);

@@ -18,6 +18,7 @@ use lidar_odometry::OdometryConfig;
 use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
 use spatial::{AxisConvention, Pose, text};
 
+use crate::compare_cmd::mse_and_sign_agreement;
 use crate::fsio::write_atomic;
 use crate::labels_csv;
 use crate::scene_odometry;
@@ -50,23 +51,16 @@ struct LabelRow {
 }
 
 fn score(name: &str, labels: &[Label], recorded_sw_rad: &[Option<f64>]) -> LabelRow {
-    let (mut n, mut se, mut agree, mut signed) = (0usize, 0.0, 0usize, 0usize);
-    for l in labels {
-        if let (Some(sw), Some(truth)) = (l.steering_wheel_angle_rad, recorded_sw_rad[l.frame]) {
-            se += (sw - truth).powi(2);
-            n += 1;
-            if truth.abs() > 0.05 {
-                signed += 1;
-                agree += usize::from(sw.signum() == truth.signum());
-            }
-        }
-    }
+    let pairs = labels
+        .iter()
+        .filter_map(|l| Some((l.steering_wheel_angle_rad?, recorded_sw_rad[l.frame]?)));
+    let (mse_steering_rad2, sign_agreement) = mse_and_sign_agreement(pairs.clone());
     LabelRow {
         name: name.to_owned(),
-        valid: n,
+        valid: pairs.count(),
         total: labels.len(),
-        mse_steering_rad2: se / n.max(1) as f64,
-        sign_agreement: agree as f64 / signed.max(1) as f64,
+        mse_steering_rad2,
+        sign_agreement,
     }
 }
 

@@ -1,6 +1,8 @@
 //! LiDAR odometry over one scene of a [`DrivingDataset`], keeping what the later stages need.
 
 use anyhow::Context as _;
+
+use crate::fsio::progress_bar;
 use dataset::DrivingDataset;
 use lidar_odometry::{Odometry, OdometryConfig};
 use spatial::{AxisConvention, Pose, Trajectory};
@@ -26,13 +28,7 @@ pub fn run(ds: &dyn DrivingDataset, scene: usize, config: OdometryConfig) -> any
     let info = ds.scenes().get(scene).context("no such scene")?;
     let n = info.frames;
     let mut odom = Odometry::new(config)?;
-    let bar = indicatif::ProgressBar::new(n as u64).with_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix} [{bar:40}] {pos}/{len} sweeps, {per_sec}, eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    bar.set_prefix(format!("odometry {}", info.name));
+    let bar = progress_bar(n, "sweeps", format!("odometry {}", info.name));
     let (mut est, mut truth, mut stamps, mut measured, mut degenerate) =
         (vec![], vec![], vec![], vec![], vec![]);
     let (mut axes, mut vehicle_from_lidar) = (None, None);

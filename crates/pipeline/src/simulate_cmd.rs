@@ -10,7 +10,7 @@ use dataset_mcap::{BagWriter, ExpertLabel, WriterConfig};
 use driving_sim::{LidarConfig, RouteScore, SimConfig, Simulation, TownSpec, World};
 use serde::Serialize;
 
-use crate::fsio::{read_text, write_atomic};
+use crate::fsio::{progress_bar, read_text, write_atomic};
 
 /// Arguments of `ssil simulate`.
 #[derive(Debug, Args)]
@@ -94,13 +94,7 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
         let mut writer = BagWriter::new(BufWriter::new(file), WriterConfig::default())?;
         let mut sim = Simulation::new(&world, route, config.clone())?;
-        let bar = indicatif::ProgressBar::new(max_frames as u64).with_style(
-            indicatif::ProgressStyle::with_template(
-                "{prefix} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        bar.set_prefix(format!("simulate route {r}"));
+        let bar = progress_bar(max_frames, "frames", format!("simulate route {r}"));
         let mut frames = 0;
         while frames < max_frames {
             let Some(rec) = sim.step()? else { break };
