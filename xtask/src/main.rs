@@ -14,8 +14,10 @@ const USAGE: &str = "\
 usage: cargo xtask <task>
 
 tasks:
-  pipeline [--seed N]   build `ssil` (release) and run the pipeline on the embedded synthetic
-                        default; outputs under target/ssil-pipeline/
+  pipeline [--preset smoke|quick|paper] [--config FILE]
+                        build `ssil` (release) and run SIL vs SSIL end to end on the embedded
+                        synthetic world (default preset quick, ≤ 20 min on 2 cores); stages are
+                        cached and resumable; report in target/ssil/<preset>/report.md
   realdata [DIR]        check the readers and labellers on real recordings (default ../shared/data)
   bench odometry --peer kiss-icp [--data DIR] [--reps N]
                         our LiDAR odometry against KISS-ICP (PyPI, venv under target/) on the
@@ -85,12 +87,8 @@ pub(crate) fn build_ssil(root: &Path) -> anyhow::Result<PathBuf> {
 
 fn pipeline(root: &Path, rest: &[String]) -> anyhow::Result<()> {
     let ssil = build_ssil(root)?;
-    let out = root.join("target/ssil-pipeline");
-    run(Command::new(ssil)
-        .arg("pipeline")
-        .arg("--out-dir")
-        .arg(&out)
-        .args(rest))
+    // `ssil pipeline` writes to target/ssil/<preset> below the directory it runs in.
+    run(Command::new(ssil).current_dir(root).arg("pipeline").args(rest))
 }
 
 /// Our MCAP bags, decoded by the Python peers.

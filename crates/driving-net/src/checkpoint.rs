@@ -34,6 +34,37 @@ fn bad(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
+/// Rewrites the JSON header of serialised safetensors bytes with every object's keys sorted, so
+/// the same tensors and metadata always give the same bytes (`safetensors` takes the metadata
+/// as a `HashMap`, whose order changes from run to run; content hashes of checkpoints, which
+/// the pipeline's stage cache relies on, need byte-identical files).
+fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), String> {
+    fn sorted(v: serde_json::Value) -> serde_json::Value {
+        match v {
+            serde_json::Value::Object(map) => {
+                let mut entries: Vec<(String, serde_json::Value)> = map.into_iter().collect();
+                entries.sort_by(|a, b| a.0.cmp(&b.0));
+                serde_json::Value::Object(entries.into_iter().map(|(k, v)| (k, sorted(v))).collect())
+            }
+            other => other,
+        }
+    }
+    let len_bytes: [u8; 8] = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .ok_or("no header length")?;
+    let n = usize::try_from(u64::from_le_bytes(len_bytes)).map_err(|e| e.to_string())?;
+    let header = bytes.get(8..8 + n).ok_or("header longer than the file")?;
+    let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    let mut canonical = serde_json::to_vec(&sorted(value)).map_err(|e| e.to_string())?;
+    if canonical.len() > n {
+        return Err("canonical header longer than the original".into());
+    }
+    canonical.resize(n, b' ');
+    bytes[8..8 + n].copy_from_slice(&canonical);
+    Ok(())
+}
+
 /// Writes `tensors` and `metadata` to `path` through a temporary file and a rename, so a
 /// reader never sees a half-written file.
 ///
@@ -48,8 +79,9 @@ pub fn write_safetensors(
         .iter()
         .map(|(k, t)| Ok((k.clone(), t.contiguous()?)))
         .collect::<Result<Vec<(String, Tensor)>>>()?;
-    let bytes = safetensors::serialize(contiguous.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
+    let mut bytes = safetensors::serialize(contiguous.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
         .map_err(|e| bad(path, e.to_string()))?;
+    canonical_header(&mut bytes).map_err(|e| bad(path, e))?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
     }
@@ -95,4 +127,38 @@ pub fn net_config_of(path: &Path, metadata: &HashMap<String, String>) -> Result<
         .get(NET_CONFIG_KEY)
         .ok_or_else(|| bad(path, format!("no {NET_CONFIG_KEY} in the metadata")))?;
     serde_json::from_str(json).map_err(|e| bad(path, format!("{NET_CONFIG_KEY}: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_same_tensors_and_metadata_always_give_the_same_bytes() {
+        let dir = std::env::temp_dir().join(format!("driving-net-ckpt-{}", std::process::id()));
+        let tensors: BTreeMap<String, Tensor> = (0..5)
+            .map(|i| {
+                let t = Tensor::from_vec(vec![i as f32; 6], (2, 3), &Device::Cpu).expect("tensor");
+                (format!("layer{i}.weight"), t)
+            })
+            .collect();
+        let mut files = Vec::new();
+        for run in 0..4 {
+            // A fresh HashMap each time: its iteration order differs between instances.
+            let metadata: HashMap<String, String> = (0..12)
+                .map(|k| (format!("key{k}"), format!("value {k}")))
+                .collect();
+            let p = dir.join(format!("{run}.safetensors"));
+            write_safetensors(&p, &tensors, metadata).expect("write");
+            files.push(std::fs::read(&p).expect("read"));
+        }
+        assert!(
+            files.windows(2).all(|w| w[0] == w[1]),
+            "bytes differ between writes"
+        );
+        let (back, meta) = read_safetensors(&dir.join("0.safetensors")).expect("read back");
+        assert_eq!(back.len(), 5);
+        assert_eq!(meta.get("key7").map(String::as_str), Some("value 7"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -321,6 +321,12 @@ impl Trainer {
         Ok(trainer)
     }
 
+    /// Steps done so far (counting those before a resume).
+    #[must_use]
+    pub fn global_step(&self) -> u64 {
+        self.state.global_step
+    }
+
     /// The model being trained.
     #[must_use]
     pub fn model(&self) -> &Model {

@@ -10,7 +10,7 @@ mod inspect_cmd;
 mod label_cmd;
 mod labels_csv;
 mod odometry_cmd;
-mod pipeline_cmd;
+mod pipeline;
 mod scene_odometry;
 mod simulate_cmd;
 
@@ -40,8 +40,8 @@ enum Command {
     OdometryEval(odometry_cmd::EvalArgs),
     /// Drive the expert through a synthetic town and record the runs as ROS 2 MCAP.
     Simulate(simulate_cmd::SimulateArgs),
-    /// Run the pipeline stages that exist on the embedded synthetic default.
-    Pipeline(pipeline_cmd::PipelineArgs),
+    /// SIL vs SSIL end to end on the embedded synthetic world, with a report (cached, resumable).
+    Pipeline(pipeline::PipelineArgs),
 }
 
 fn main() -> ExitCode {
@@ -60,7 +60,7 @@ fn main() -> ExitCode {
         Command::Odometry(args) => odometry_cmd::run(&args),
         Command::OdometryEval(args) => odometry_cmd::run_eval(&args),
         Command::Simulate(args) => simulate_cmd::run(&args),
-        Command::Pipeline(args) => pipeline_cmd::run(&args),
+        Command::Pipeline(args) => pipeline::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

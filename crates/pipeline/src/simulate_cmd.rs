@@ -8,7 +8,7 @@ use anyhow::{Context as _, bail};
 use clap::Args;
 use dataset_mcap::{BagWriter, ExpertLabel, WriterConfig};
 use driving_sim::{LidarConfig, RouteScore, SimConfig, Simulation, TownSpec, World};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::fsio::{progress_bar, read_text, write_atomic};
 
@@ -27,7 +27,7 @@ pub struct SimulateArgs {
     /// Longest drive per route, minutes.
     #[arg(long, default_value_t = 1.0)]
     pub minutes: f64,
-    /// LiDAR beams (16, 32 or 64).
+    /// LiDAR beams (16, 32 or 64; 0: no LiDAR, camera-only drives).
     #[arg(long, default_value_t = 32)]
     pub lidar_beams: u32,
     /// LiDAR columns per sweep.
@@ -39,7 +39,7 @@ pub struct SimulateArgs {
 }
 
 /// What one simulated route produced.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunSummary {
     /// The MCAP file.
     pub bag: PathBuf,
@@ -53,7 +53,7 @@ pub struct RunSummary {
     pub driving_score_pct: f64,
 }
 
-fn town_spec(town: &str) -> anyhow::Result<TownSpec> {
+pub fn town_spec(town: &str) -> anyhow::Result<TownSpec> {
     if TownSpec::BUILTIN_NAMES.contains(&town) {
         return Ok(TownSpec::builtin(town)?);
     }
@@ -72,14 +72,14 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
     let spec = town_spec(&args.town)?;
     let world = World::new(&spec, args.seed)?;
     let lidar = match args.lidar_beams {
-        16 => LidarConfig::vlp16(),
-        32 => LidarConfig::hdl32e(),
-        64 => LidarConfig::hdl64e(),
-        other => bail!("--lidar-beams must be 16, 32 or 64, got {other}"),
-    }
-    .with_columns(args.lidar_columns);
+        0 => None,
+        16 => Some(LidarConfig::vlp16()),
+        32 => Some(LidarConfig::hdl32e()),
+        64 => Some(LidarConfig::hdl64e()),
+        other => bail!("--lidar-beams must be 0, 16, 32 or 64, got {other}"),
+    };
     let mut config = SimConfig::default_q7();
-    config.lidar = Some(lidar);
+    config.lidar = lidar.map(|l| l.with_columns(args.lidar_columns));
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // minutes → frames, bounded below
     let max_frames = (args.minutes.max(0.0) * 60e9 / config.frame_period_ns as f64) as usize;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;

@@ -217,22 +217,135 @@ fn bad_input_exits_1_naming_file_and_line() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope.txt: cannot read"));
 }
 
+/// A smoke run small enough for a debug build: 5 s of driving, two short epochs.
+const TINY: &str = "[simulate]\nseconds_per_route = 5.0\ntest_seconds = 2.0\n\
+[train]\nepochs = 2\nbatch_size = 8\ncheckpoint_every_steps = 1\n\
+[closed_loop]\nmax_seconds_per_route = 2.0\n";
+
+fn pipeline_run(dir: &TempDir, out: &str, extra: &[&str]) -> Output {
+    let config = dir.file("tiny.toml", TINY);
+    let out = dir.0.join(out);
+    let mut args = vec![
+        "pipeline",
+        "--preset",
+        "smoke",
+        "--config",
+        s(&config),
+        "--out-dir",
+        s(&out),
+    ];
+    args.extend_from_slice(extra);
+    ssil(&args)
+}
+
 #[test]
-fn pipeline_writes_its_report() {
+fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     let dir = TempDir::new("pipeline");
-    let o = ssil(&["pipeline", "--out-dir", s(&dir.0), "--seconds", "3"]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report = std::fs::read_to_string(dir.0.join("report.md")).unwrap();
-    assert!(report.contains("Ackermann k=1 (odometry)"), "{report}");
-    assert!(dir.0.join("labels/ackermann_k8_odometry.csv").exists());
-    assert!(dir.0.join("odometry/ground_truth.tum").exists());
-    // The run was recorded as MCAP and reads back with the expected streams.
-    let bag = dir.0.join("runs/town01-s1-r0.mcap");
+    let err = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
+
+    // Interrupted after 3 training steps: exit 1, the checkpoint kept.
+    let o = pipeline_run(&dir, "run", &["--interrupt-after-steps", "3"]);
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(
+        err(&o).contains("interrupted at step 3") && err(&o).contains("resumes"),
+        "{}",
+        err(&o)
+    );
+    let ckpt = dir
+        .0
+        .join("run/train/pilotnet-caca-sil/checkpoints/last.safetensors");
+    assert!(ckpt.is_file());
+
+    // Rerun: finished stages are reused, training resumes from step 3.
+    let o = pipeline_run(&dir, "run", &[]);
+    assert!(o.status.success(), "{}", err(&o));
+    let e = err(&o);
+    for stage in [
+        "simulate/town01",
+        "simulate/town10",
+        "labels/town01-s1-r0",
+        "frames/town01-s1-r0",
+    ] {
+        assert!(e.contains(&format!("[cached] {stage}:")), "{stage} redone:\n{e}");
+    }
+    assert!(e.contains("resumed from step 3"), "{e}");
+    assert!(e.contains("[  done] train/pilotnet-caca-ssil-k1:"), "{e}");
+
+    // A third run does nothing new.
+    let o = pipeline_run(&dir, "run", &[]);
+    assert!(o.status.success(), "{}", err(&o));
+    assert!(!err(&o).contains("[  done]"), "{}", err(&o));
+
+    // An uninterrupted run from scratch gives byte-identical weights: resume is exact and
+    // everything is deterministic by seed.
+    let o = pipeline_run(&dir, "fresh", &[]);
+    assert!(o.status.success(), "{}", err(&o));
+    for model in ["pilotnet-caca-sil", "pilotnet-caca-ssil-k1"] {
+        let a = std::fs::read(dir.0.join(format!("run/train/{model}/model.safetensors"))).unwrap();
+        let b = std::fs::read(dir.0.join(format!("fresh/train/{model}/model.safetensors"))).unwrap();
+        assert!(
+            a == b,
+            "{model}: resumed weights differ from an uninterrupted run's"
+        );
+    }
+
+    // The report: the paper's tables, JSON with every model, the plots as PNG.
+    let out = dir.0.join("run");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "Table I",
+        "Table II",
+        "Table III",
+        "Table IV",
+        "Table V",
+        "0.0174 / 0.0157",
+        "ackermann_k2",
+    ] {
+        assert!(report.contains(needle), "{needle} missing:\n{report}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(json["models"].as_array().map(Vec::len), Some(2));
+    let mse = json["models"][0]["open_loop"]["mse_rad2"].as_f64().unwrap();
+    assert!(mse.is_finite() && mse >= 0.0);
+    for plot in [
+        "trajectories",
+        "steering",
+        "training",
+        "closed-loop-expert",
+        "closed-loop-pilotnet-caca-sil",
+    ] {
+        let png = std::fs::read(out.join(format!("plots/{plot}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{plot}");
+    }
+    // One closed-loop drive recorded as MCAP for Foxglove.
+    assert!(out.join("closed-loop/pilotnet-caca-ssil-k1/drive.mcap").is_file());
+
+    // A bad override names the file and the key.
+    let bad = dir.file("bad.toml", "[train]\nepoch = 3\n");
+    let o = ssil(&[
+        "pipeline",
+        "--preset",
+        "smoke",
+        "--config",
+        s(&bad),
+        "--out-dir",
+        s(&dir.0.join("bad")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        err(&o).contains("bad.toml") && err(&o).contains("epoch"),
+        "{}",
+        err(&o)
+    );
+
+    // The training recording is a ROS 2 bag with the expected streams (5 s at 10 Hz).
+    let bag = out.join("simulate/town01/town01-s1-r0.mcap");
     let o = ssil(&["inspect", s(&bag)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["topics"]["/lidar/points"]["messages"], 30);
-    assert_eq!(v["topics"]["/expert/steering"]["messages"], 30);
+    assert_eq!(v["topics"]["/lidar/points"]["messages"], 50);
+    assert_eq!(v["topics"]["/expert/steering"]["messages"], 50);
     assert_eq!(
         v["topics"]["/lidar/points"]["schema"],
         "sensor_msgs/msg/PointCloud2"
@@ -254,9 +367,9 @@ fn pipeline_writes_its_report() {
         "tum",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(std::fs::read_to_string(&poses).unwrap().lines().count(), 30);
+    assert_eq!(std::fs::read_to_string(&poses).unwrap().lines().count(), 50);
     let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
-    assert_eq!(stats["frames"].as_array().map(Vec::len), Some(30));
+    assert_eq!(stats["frames"].as_array().map(Vec::len), Some(50));
     let o = ssil(&[
         "odometry",
         "--dataset",

@@ -1,0 +1,544 @@
+//! The pipeline's settings: named presets (`smoke`, `quick`, `paper`) and TOML overrides.
+//!
+//! A TOML file overrides any setting of the chosen preset: its tables are merged into the
+//! preset's (a key given replaces the preset's value; arrays such as `models` are replaced
+//! whole), and the result is parsed with unknown fields denied, so a misspelt key is an error
+//! that names it instead of a silently ignored setting.
+
+use std::path::Path;
+
+use anyhow::{Context as _, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::fsio::read_text;
+
+/// Every setting of a pipeline run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Episode seed of the simulated drives (traffic, weather, noise, routes).
+    pub seed: u64,
+    /// Recording the training and test drives.
+    pub simulate: SimulateSettings,
+    /// Pseudo labels (h2) and the k ablation.
+    pub labels: LabelSettings,
+    /// Training of every model.
+    pub train: TrainSettings,
+    /// The models to train and evaluate.
+    pub models: Vec<ModelSpec>,
+    /// Closed-loop evaluation in the test town.
+    pub closed_loop: ClosedLoopSettings,
+}
+
+/// What is simulated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulateSettings {
+    /// Training towns (built-in names or TOML spec files); the validation split comes from the
+    /// end of each of their drives.
+    pub train_towns: Vec<String>,
+    /// Routes driven per training town.
+    pub routes_per_town: u64,
+    /// Longest drive per training route, seconds.
+    pub seconds_per_route: f64,
+    /// The held-out test town (open- and closed-loop evaluation only, never model selection).
+    pub test_town: String,
+    /// Length of the open-loop test drive, seconds.
+    pub test_seconds: f64,
+    /// LiDAR beams (16, 32 or 64).
+    pub lidar_beams: u32,
+    /// LiDAR columns per sweep.
+    pub lidar_columns: usize,
+}
+
+/// Pseudo labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabelSettings {
+    /// The temporal intervals whose labels are computed and scored (Table III).
+    pub k: Vec<usize>,
+    /// Odometry preset: `point-to-plane`, `kiss-icp` or `loam`.
+    pub odometry: String,
+}
+
+/// Training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainSettings {
+    /// Passes over the training set.
+    pub epochs: usize,
+    /// Samples per step.
+    pub batch_size: usize,
+    /// Peak learning rate (AdamW).
+    pub lr: f64,
+    /// Linear warm-up steps before the cosine decay.
+    pub warmup_steps: u64,
+    /// The last fraction of every training drive held out for validation (model selection).
+    pub validation_fraction: f64,
+    /// Loss weight of frames the odometry flagged degenerate (SSIL only; 1 = no down-weighting).
+    pub degenerate_weight: f32,
+    /// A resumable checkpoint every this many steps (and at every epoch's end).
+    pub checkpoint_every_steps: u64,
+}
+
+/// The backbone of a model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backbone {
+    /// PilotNet, CPU-sized (3 × 64 × 256).
+    Pilotnet,
+    /// Latent TransFuser, CPU-sized.
+    Transfuser,
+}
+
+/// The conditioning of a model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Conditioning {
+    /// CIL module selection.
+    Selection,
+    /// CIL++ self-attention.
+    SelfAttention,
+    /// SSIL's CACA (non-degenerate key/value tokens, see the `cross-attention` crate).
+    Caca,
+    /// CACA as printed (identical key tokens).
+    CacaLiteral,
+}
+
+/// What a model learns from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Supervision {
+    /// The expert's recorded steering (supervised imitation learning).
+    Sil,
+    /// Pseudo labels from the LiDAR odometry (self-supervised).
+    Ssil,
+}
+
+/// Which pseudo-label predictor an SSIL model learns from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Predictor {
+    /// The Ackermann predictor (h2) with the model's `k`.
+    Ackermann,
+    /// TransFuser's PID controller on the same poses (Table IV's baseline).
+    Pid,
+}
+
+/// One model to train and evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// Backbone.
+    pub backbone: Backbone,
+    /// Conditioning.
+    pub conditioning: Conditioning,
+    /// SIL or SSIL.
+    pub supervision: Supervision,
+    /// Temporal interval of the pseudo labels (SSIL with the Ackermann predictor).
+    #[serde(default = "one")]
+    pub k: usize,
+    /// Pseudo-label predictor (SSIL).
+    #[serde(default = "ackermann")]
+    pub predictor: Predictor,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn ackermann() -> Predictor {
+    Predictor::Ackermann
+}
+
+impl ModelSpec {
+    const fn new(backbone: Backbone, conditioning: Conditioning, supervision: Supervision) -> Self {
+        Self {
+            backbone,
+            conditioning,
+            supervision,
+            k: 1,
+            predictor: Predictor::Ackermann,
+        }
+    }
+
+    /// A file-name-safe name, e.g. `transfuser-caca-ssil-k1`.
+    #[must_use]
+    pub fn name(&self) -> String {
+        let b = match self.backbone {
+            Backbone::Pilotnet => "pilotnet",
+            Backbone::Transfuser => "transfuser",
+        };
+        let c = match self.conditioning {
+            Conditioning::Selection => "selection",
+            Conditioning::SelfAttention => "self-attention",
+            Conditioning::Caca => "caca",
+            Conditioning::CacaLiteral => "caca-literal",
+        };
+        match (self.supervision, self.predictor) {
+            (Supervision::Sil, _) => format!("{b}-{c}-sil"),
+            (Supervision::Ssil, Predictor::Ackermann) => format!("{b}-{c}-ssil-k{}", self.k),
+            (Supervision::Ssil, Predictor::Pid) => format!("{b}-{c}-ssil-pid"),
+        }
+    }
+
+    /// The name as the paper's tables print it, e.g. `Latent TransFuser (CACA)`.
+    #[must_use]
+    pub fn network_name(&self) -> String {
+        let b = match self.backbone {
+            Backbone::Pilotnet => "PilotNet",
+            Backbone::Transfuser => "Latent TransFuser",
+        };
+        let c = match self.conditioning {
+            Conditioning::Selection => "selection",
+            Conditioning::SelfAttention => "self-attention",
+            Conditioning::Caca => "CACA",
+            Conditioning::CacaLiteral => "CACA, literal",
+        };
+        format!("{b} ({c})")
+    }
+
+    /// The network configuration.
+    #[must_use]
+    pub fn net_config(&self) -> driving_net::NetConfig {
+        use driving_net::{ConditioningConfig as C, NetConfig};
+        let c = match self.conditioning {
+            Conditioning::Selection => C::selection(),
+            Conditioning::SelfAttention => C::self_attention(),
+            Conditioning::Caca => C::caca(),
+            Conditioning::CacaLiteral => C::caca_paper_literal(),
+        };
+        match self.backbone {
+            Backbone::Pilotnet => NetConfig::pilotnet_cpu(c),
+            Backbone::Transfuser => NetConfig::transfuser_cpu(c),
+        }
+    }
+}
+
+/// Closed-loop evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClosedLoopSettings {
+    /// How many of the test town's evaluation routes are driven (all when larger).
+    pub routes: usize,
+    /// Longest drive per route, seconds (a policy still driving then is scored where it is).
+    pub max_seconds_per_route: f64,
+}
+
+/// The preset names.
+pub const PRESETS: [&str; 3] = ["smoke", "quick", "paper"];
+
+impl PipelineConfig {
+    /// A preset by name.
+    ///
+    /// # Errors
+    /// For an unknown name.
+    pub fn preset(name: &str) -> anyhow::Result<Self> {
+        use Backbone::{Pilotnet, Transfuser};
+        use Conditioning::{Caca, Selection, SelfAttention};
+        use Supervision::{Sil, Ssil};
+        let towns = |n: usize| {
+            ["town01", "town02", "town03", "town04", "town05"][..n]
+                .iter()
+                .map(|s| (*s).to_owned())
+                .collect::<Vec<_>>()
+        };
+        let both = |b, c| [ModelSpec::new(b, c, Sil), ModelSpec::new(b, c, Ssil)];
+        Ok(match name {
+            // Seconds: one town, a few seconds of driving, one short epoch; checks the plumbing.
+            "smoke" => Self {
+                seed: 1,
+                simulate: SimulateSettings {
+                    train_towns: towns(1),
+                    routes_per_town: 1,
+                    seconds_per_route: 8.0,
+                    test_town: "town10".into(),
+                    test_seconds: 4.0,
+                    lidar_beams: 16,
+                    lidar_columns: 512,
+                },
+                labels: LabelSettings {
+                    k: vec![1, 2],
+                    odometry: "point-to-plane".into(),
+                },
+                train: TrainSettings {
+                    epochs: 2,
+                    batch_size: 16,
+                    lr: 3e-4,
+                    warmup_steps: 2,
+                    validation_fraction: 0.2,
+                    degenerate_weight: 1.0,
+                    checkpoint_every_steps: 2,
+                },
+                models: both(Pilotnet, Caca).to_vec(),
+                closed_loop: ClosedLoopSettings {
+                    routes: 1,
+                    max_seconds_per_route: 3.0,
+                },
+            },
+            // ≤ 20 minutes on 2 cores: both backbones with CACA, SIL and SSIL.
+            "quick" => Self {
+                seed: 1,
+                simulate: SimulateSettings {
+                    train_towns: towns(5),
+                    routes_per_town: 1,
+                    seconds_per_route: 60.0,
+                    test_town: "town10".into(),
+                    test_seconds: 60.0,
+                    lidar_beams: 32,
+                    lidar_columns: 1024,
+                },
+                labels: LabelSettings {
+                    k: vec![1, 2, 4, 8],
+                    odometry: "point-to-plane".into(),
+                },
+                train: TrainSettings {
+                    epochs: 6,
+                    batch_size: 32,
+                    lr: 3e-4,
+                    warmup_steps: 20,
+                    validation_fraction: 0.15,
+                    degenerate_weight: 1.0,
+                    checkpoint_every_steps: 25,
+                },
+                models: [both(Pilotnet, Caca), both(Transfuser, Caca)].concat(),
+                closed_loop: ClosedLoopSettings {
+                    routes: 3,
+                    max_seconds_per_route: 60.0,
+                },
+            },
+            // Every comparison of the paper: 2 backbones × 3 conditionings × {SIL, SSIL}, the k
+            // ablation and the PID predictor on Latent TransFuser + CACA.
+            "paper" => {
+                let mut models = Vec::new();
+                for c in [Selection, SelfAttention, Caca] {
+                    for b in [Pilotnet, Transfuser] {
+                        models.extend(both(b, c));
+                    }
+                }
+                for k in [2, 4, 8] {
+                    models.push(ModelSpec {
+                        k,
+                        ..ModelSpec::new(Transfuser, Caca, Ssil)
+                    });
+                }
+                models.push(ModelSpec {
+                    predictor: Predictor::Pid,
+                    ..ModelSpec::new(Transfuser, Caca, Ssil)
+                });
+                Self {
+                    seed: 1,
+                    simulate: SimulateSettings {
+                        train_towns: towns(5),
+                        routes_per_town: 3,
+                        seconds_per_route: 120.0,
+                        test_town: "town10".into(),
+                        test_seconds: 180.0,
+                        lidar_beams: 32,
+                        lidar_columns: 1024,
+                    },
+                    labels: LabelSettings {
+                        k: vec![1, 2, 4, 8],
+                        odometry: "point-to-plane".into(),
+                    },
+                    train: TrainSettings {
+                        epochs: 20,
+                        batch_size: 32,
+                        lr: 3e-4,
+                        warmup_steps: 200,
+                        validation_fraction: 0.15,
+                        degenerate_weight: 1.0,
+                        checkpoint_every_steps: 200,
+                    },
+                    models,
+                    closed_loop: ClosedLoopSettings {
+                        routes: 8,
+                        max_seconds_per_route: 120.0,
+                    },
+                }
+            }
+            other => bail!("unknown preset `{other}` ({})", PRESETS.join(", ")),
+        })
+    }
+
+    /// The preset `name` with the TOML file `overrides` merged in (see the module docs).
+    ///
+    /// # Errors
+    /// For an unknown preset, an unreadable file, malformed TOML, an unknown key or a value of
+    /// the wrong type (the error names the file), or settings that fail [`Self::validate`].
+    pub fn load(name: &str, overrides: Option<&Path>) -> anyhow::Result<Self> {
+        let preset = Self::preset(name)?;
+        let config = match overrides {
+            None => preset,
+            Some(path) => {
+                let text = read_text(path)?;
+                let user: toml::Table =
+                    toml::from_str(&text).with_context(|| format!("{}: not valid TOML", path.display()))?;
+                let mut merged = toml::Table::try_from(&preset).context("preset as TOML")?;
+                merge(&mut merged, user);
+                toml::Value::Table(merged)
+                    .try_into()
+                    .with_context(|| format!("{}: bad setting", path.display()))?
+            }
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks the settings a run depends on.
+    ///
+    /// # Errors
+    /// Naming the first bad setting.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let s = &self.simulate;
+        if s.train_towns.is_empty() {
+            bail!("simulate.train_towns: needs at least one town");
+        }
+        if s.train_towns.contains(&s.test_town) {
+            bail!("simulate.test_town {} is also a training town", s.test_town);
+        }
+        if !(s.seconds_per_route >= 1.0 && s.test_seconds >= 1.0) {
+            bail!("simulate.seconds_per_route and simulate.test_seconds must be ≥ 1");
+        }
+        if s.routes_per_town == 0 {
+            bail!("simulate.routes_per_town must be ≥ 1");
+        }
+        if self.labels.k.is_empty() || self.labels.k.contains(&0) {
+            bail!("labels.k: needs intervals ≥ 1");
+        }
+        let t = &self.train;
+        if t.epochs == 0 || t.batch_size == 0 {
+            bail!("train.epochs and train.batch_size must be ≥ 1");
+        }
+        if !(t.lr > 0.0 && t.lr.is_finite()) {
+            bail!("train.lr must be positive");
+        }
+        if !(0.0..0.9).contains(&t.validation_fraction) || t.validation_fraction.is_nan() {
+            bail!("train.validation_fraction must be in [0, 0.9)");
+        }
+        if !(t.degenerate_weight >= 0.0 && t.degenerate_weight.is_finite()) {
+            bail!("train.degenerate_weight must be ≥ 0");
+        }
+        if t.checkpoint_every_steps == 0 {
+            bail!("train.checkpoint_every_steps must be ≥ 1");
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for m in &self.models {
+            if m.k == 0 {
+                bail!("models: {} has k = 0", m.name());
+            }
+            if !names.insert(m.name()) {
+                bail!("models: {} is listed twice", m.name());
+            }
+        }
+        if self.closed_loop.max_seconds_per_route.is_nan() || self.closed_loop.max_seconds_per_route <= 0.0 {
+            bail!("closed_loop.max_seconds_per_route must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// Merges `over` into `base`: tables recursively, any other value replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(text: &str) -> tempfile_path::Tmp {
+        tempfile_path::Tmp::new(text)
+    }
+
+    /// A file under the system temp directory removed on drop (no extra dependency).
+    mod tempfile_path {
+        pub struct Tmp(pub std::path::PathBuf);
+        impl Tmp {
+            pub fn new(text: &str) -> Self {
+                use std::sync::atomic::{AtomicUsize, Ordering};
+                static N: AtomicUsize = AtomicUsize::new(0);
+                let p = std::env::temp_dir().join(format!(
+                    "ssil-config-{}-{}.toml",
+                    std::process::id(),
+                    N.fetch_add(1, Ordering::Relaxed)
+                ));
+                std::fs::write(&p, text).expect("write");
+                Self(p)
+            }
+        }
+        impl Drop for Tmp {
+            fn drop(&mut self) {
+                let _ = std::fs::remove_file(&self.0);
+            }
+        }
+    }
+
+    #[test]
+    fn every_preset_is_valid_and_quick_has_both_backbones_under_sil_and_ssil() {
+        for p in PRESETS {
+            PipelineConfig::preset(p).expect(p).validate().expect(p);
+        }
+        let q = PipelineConfig::preset("quick").expect("quick");
+        let names: Vec<String> = q.models.iter().map(ModelSpec::name).collect();
+        for n in [
+            "pilotnet-caca-sil",
+            "pilotnet-caca-ssil-k1",
+            "transfuser-caca-sil",
+            "transfuser-caca-ssil-k1",
+        ] {
+            assert!(names.iter().any(|m| m == n), "{n} missing from {names:?}");
+        }
+        let paper = PipelineConfig::preset("paper").expect("paper");
+        assert_eq!(paper.models.len(), 12 + 3 + 1);
+    }
+
+    #[test]
+    fn toml_overrides_merge_into_the_preset() {
+        let f = write(
+            "seed = 7\n[train]\nepochs = 9\n[[models]]\nbackbone = \"transfuser\"\nconditioning = \"self-attention\"\nsupervision = \"ssil\"\nk = 2\n",
+        );
+        let c = PipelineConfig::load("smoke", Some(&f.0)).expect("load");
+        let smoke = PipelineConfig::preset("smoke").expect("smoke");
+        assert_eq!(c.seed, 7);
+        assert_eq!(c.train.epochs, 9);
+        assert_eq!(
+            c.train.batch_size, smoke.train.batch_size,
+            "untouched keys keep the preset's"
+        );
+        assert_eq!(c.models.len(), 1, "arrays are replaced whole");
+        assert_eq!(c.models[0].name(), "transfuser-self-attention-ssil-k2");
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_errors_naming_the_file() {
+        let f = write("[train]\nepoch = 3\n");
+        let e = format!(
+            "{:#}",
+            PipelineConfig::load("quick", Some(&f.0)).expect_err("typo")
+        );
+        assert!(
+            e.contains("epoch") && e.contains(&f.0.display().to_string()),
+            "{e}"
+        );
+        let f = write("[train]\nvalidation_fraction = 1.5\n");
+        let e = format!(
+            "{:#}",
+            PipelineConfig::load("quick", Some(&f.0)).expect_err("range")
+        );
+        assert!(e.contains("validation_fraction"), "{e}");
+        let f = write("[simulate]\ntest_town = \"town01\"\n");
+        assert!(
+            PipelineConfig::load("quick", Some(&f.0)).is_err(),
+            "test town used for training"
+        );
+        assert!(PipelineConfig::preset("fast").is_err());
+    }
+}

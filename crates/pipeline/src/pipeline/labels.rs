@@ -1,0 +1,232 @@
+//! The odometry and labels stage of one training drive: h1 on the recorded LiDAR, h2 for every
+//! k and the PID baseline (from the odometry and, as an oracle, from the true poses), scored
+//! against the measured steering, with degeneracy-flagged frames scored separately.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use ackermann_geometry::{AckermannConfig, Label, PidConfig, VehicleParams, ackermann_labels, pid_labels};
+use anyhow::{Context as _, bail};
+use dataset::DrivingDataset as _;
+use lidar_odometry::OdometryConfig;
+use serde::{Deserialize, Serialize};
+use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
+use spatial::{AxisConvention, Pose, text};
+
+use crate::compare_cmd::mse_and_sign_agreement;
+use crate::fsio::write_atomic;
+use crate::labels_csv;
+use crate::scene_odometry;
+
+/// Per-frame targets for training, `targets.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Targets {
+    /// Steering-wheel angle per frame (rad; `None` where the label is invalid), by predictor
+    /// name (`ackermann_k1`, …, `pid`), all from the odometry.
+    pub steering_wheel_rad: BTreeMap<String, Vec<Option<f64>>>,
+    /// Frames the odometry flagged degenerate.
+    pub degenerate: Vec<bool>,
+}
+
+/// Scores of one predictor against the measured steering.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LabelScore {
+    /// `ackermann_k1`, …, `pid`.
+    pub predictor: String,
+    /// `odometry` or `true poses`.
+    pub source: String,
+    /// Frames with a valid label and a measurement.
+    pub valid: usize,
+    /// Frames.
+    pub total: usize,
+    /// Mean squared error of the steering-wheel angle, rad².
+    pub mse_rad2: f64,
+    /// Sign agreement where the measurement exceeds 0.05 rad.
+    pub sign_agreement: f64,
+    /// MSE over the degeneracy-flagged frames alone (odometry source; `None` when there are none).
+    pub mse_degenerate_rad2: Option<f64>,
+    /// Number of degeneracy-flagged frames scored.
+    pub degenerate_valid: usize,
+}
+
+/// The odometry's accuracy on one drive.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct OdometryScore {
+    /// Frames.
+    pub frames: usize,
+    /// Driven distance, m.
+    pub distance_m: f64,
+    /// APE translation RMSE after SE(3) alignment, m.
+    pub ape_m: f64,
+    /// RPE translation per frame, RMSE, m.
+    pub rpe_m: f64,
+    /// RPE rotation per frame, RMSE, degrees.
+    pub rpe_deg: f64,
+    /// KITTI segment translation error, % (drives ≥ 100 m).
+    pub kitti_percent: Option<f64>,
+    /// Frames flagged degenerate.
+    pub degenerate: usize,
+    /// Seconds the odometry took.
+    pub seconds: f64,
+}
+
+/// The stage's summary.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LabelsSummary {
+    /// Odometry accuracy.
+    pub odometry: OdometryScore,
+    /// Every predictor's score.
+    pub scores: Vec<LabelScore>,
+}
+
+/// The odometry preset by name.
+///
+/// # Errors
+/// For an unknown name.
+pub fn odometry_preset(name: &str) -> anyhow::Result<OdometryConfig> {
+    Ok(match name {
+        "point-to-plane" => OdometryConfig::point_to_plane(),
+        "kiss-icp" => OdometryConfig::kiss_icp(),
+        "loam" => OdometryConfig::loam(),
+        other => bail!("labels.odometry: unknown preset `{other}` (point-to-plane, kiss-icp, loam)"),
+    })
+}
+
+fn score(
+    predictor: &str,
+    source: &str,
+    labels: &[Label],
+    measured: &[Option<f64>],
+    degenerate: Option<&[bool]>,
+) -> LabelScore {
+    let pairs = labels.iter().filter_map(|l| {
+        Some((
+            l.steering_wheel_angle_rad?,
+            measured.get(l.frame).copied().flatten()?,
+        ))
+    });
+    let (mse_rad2, sign_agreement) = mse_and_sign_agreement(pairs.clone());
+    let (mut mse_degenerate_rad2, mut degenerate_valid) = (None, 0);
+    if let Some(flags) = degenerate {
+        let deg = labels.iter().filter_map(|l| {
+            flags.get(l.frame).copied().unwrap_or(false).then_some((
+                l.steering_wheel_angle_rad?,
+                measured.get(l.frame).copied().flatten()?,
+            ))
+        });
+        degenerate_valid = deg.clone().count();
+        if degenerate_valid > 0 {
+            mse_degenerate_rad2 = Some(mse_and_sign_agreement(deg).0);
+        }
+    }
+    LabelScore {
+        predictor: predictor.to_owned(),
+        source: source.to_owned(),
+        valid: pairs.count(),
+        total: labels.len(),
+        mse_rad2,
+        sign_agreement,
+        mse_degenerate_rad2,
+        degenerate_valid,
+    }
+}
+
+/// Runs odometry and labelling on `bag` into `dir`; returns the summary and the files written.
+///
+/// # Errors
+/// When the bag cannot be read, has too few frames or lacks ground truth.
+pub fn run(
+    bag: &Path,
+    odometry: &str,
+    ks: &[usize],
+    vehicle: &VehicleParams,
+    dir: &Path,
+) -> anyhow::Result<(LabelsSummary, Vec<PathBuf>)> {
+    let t0 = std::time::Instant::now();
+    let ds = dataset_mcap::McapDataset::open(bag, dataset_mcap::ReaderConfig::ssil())?;
+    let n = ds.scenes().first().map_or(0, |s| s.frames);
+    if n < 10 {
+        bail!("{}: only {n} frames, odometry needs at least 10", bag.display());
+    }
+    let so = scene_odometry::run(&ds, 0, odometry_preset(odometry)?)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let vehicle_from_lidar = so.vehicle_from_lidar.unwrap_or_else(Pose::identity);
+    let est = &so.estimate;
+    let truth = so
+        .truth
+        .as_ref()
+        .with_context(|| format!("{}: frames without ground truth", bag.display()))?;
+    let mut files = Vec::new();
+    let mut put = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
+        let p = dir.join(name);
+        write_atomic(&p, bytes)?;
+        files.push(p);
+        Ok(())
+    };
+    put("poses.tum", text::write_tum(est).as_bytes())?;
+    put("ground_truth.tum", text::write_tum(truth).as_bytes())?;
+    let ape_se3 = ape(est.poses(), truth.poses(), Alignment::Se3)?;
+    let rpe_1 = rpe(est.poses(), truth.poses(), Delta::Frames(1))?;
+    let kitti = kitti_segment_errors(est.poses(), truth.poses()).ok();
+    let odometry_score = OdometryScore {
+        frames: n,
+        distance_m: truth.path_lengths_m().last().copied().unwrap_or(0.0),
+        ape_m: ape_se3.translation_m.rmse,
+        rpe_m: rpe_1.translation_m.rmse,
+        rpe_deg: rpe_1.rotation_deg.rmse,
+        kitti_percent: kitti.map(|k| k.translation_percent),
+        degenerate: so.degenerate.iter().filter(|d| **d).count(),
+        seconds,
+    };
+
+    // LiDAR poses in ISO axes; the LiDAR's lateral offset from the centreline is corrected.
+    let cfg = |k| AckermannConfig {
+        k,
+        sensor_offset_right_m: vehicle_from_lidar.translation.x,
+        ..AckermannConfig::default()
+    };
+    let mut targets = Targets {
+        degenerate: so.degenerate.clone(),
+        ..Targets::default()
+    };
+    let mut scores = Vec::new();
+    for (source, traj) in [("odometry", est), ("true poses", truth)] {
+        let flags = (source == "odometry").then_some(so.degenerate.as_slice());
+        let tag = source.replace(' ', "_");
+        let mut all: Vec<(String, Vec<Label>)> = Vec::new();
+        for &k in ks {
+            all.push((
+                format!("ackermann_k{k}"),
+                ackermann_labels(traj, AxisConvention::Iso8855, vehicle, &cfg(k))?,
+            ));
+        }
+        all.push((
+            "pid".into(),
+            pid_labels(traj, AxisConvention::Iso8855, vehicle, &PidConfig::default())?,
+        ));
+        for (name, labels) in all {
+            put(
+                &format!("{name}_{tag}.csv"),
+                labels_csv::to_csv(&labels).as_bytes(),
+            )?;
+            scores.push(score(&name, source, &labels, &so.measured_steering_rad, flags));
+            if source == "odometry" {
+                let mut per_frame = vec![None; n];
+                for l in &labels {
+                    if let Some(slot) = per_frame.get_mut(l.frame) {
+                        *slot = l.steering_wheel_angle_rad;
+                    }
+                }
+                targets.steering_wheel_rad.insert(name, per_frame);
+            }
+        }
+    }
+    put("targets.json", serde_json::to_string(&targets)?.as_bytes())?;
+    Ok((
+        LabelsSummary {
+            odometry: odometry_score,
+            scores,
+        },
+        files,
+    ))
+}

@@ -1,0 +1,348 @@
+//! The train and open-loop stages: one model's training on SIL or SSIL targets, and its MSE on
+//! the held-out test town.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::{Context as _, bail};
+use driving_net::{
+    AdamWConfig, EpochStats, Event, Labels, LrSchedule, Model, SampleSource as _, TrainConfig, Trainer,
+    load_batch,
+};
+use serde::{Deserialize, Serialize};
+
+use super::config::{ModelSpec, Predictor, Supervision, TrainSettings};
+use super::labels::Targets;
+use super::samples::{ByteSamples, FrameTable, instruction_name};
+use super::stage::StageCtx;
+use crate::fsio::{progress_bar, write_atomic};
+
+/// Set by Ctrl-C: long stages stop at the next step and keep what they can resume from.
+pub static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Training steps left before the run stops as if interrupted (`u64::MAX`: never); for showing
+/// and testing resume.
+pub static STEPS_BEFORE_INTERRUPT: AtomicU64 = AtomicU64::new(u64::MAX);
+
+/// One training drive as the train stage reads it.
+pub struct TrainingDrive {
+    /// Its frames.
+    pub frames: FrameTable,
+    /// Its pseudo labels (from its labels stage).
+    pub targets: Targets,
+}
+
+/// The train stage's summary.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// Training samples.
+    pub train_samples: usize,
+    /// Validation samples (from the ends of the training drives).
+    pub val_samples: usize,
+    /// Frames without a usable target (invalid pseudo label or no expert label).
+    pub skipped_frames: usize,
+    /// Training samples flagged degenerate (down-weighted by `degenerate_weight`).
+    pub degenerate_samples: usize,
+    /// Targets are divided by this for training (the training targets' standard deviation), rad.
+    pub target_scale_rad: f64,
+    /// Per-epoch statistics (losses in scaled units).
+    pub history: Vec<EpochStats>,
+    /// Best validation epoch and its MSE in rad² (against the model's own kind of labels).
+    pub best_epoch: Option<usize>,
+    /// Validation MSE of the kept model, rad².
+    pub val_mse_rad2: Option<f64>,
+    /// Whether this run resumed an interrupted one.
+    pub resumed_from_step: Option<u64>,
+    /// Median step time of this run, ms.
+    pub median_step_ms: f64,
+}
+
+fn target_of(spec: &ModelSpec, drive: &TrainingDrive, i: usize) -> anyhow::Result<Option<f64>> {
+    Ok(match spec.supervision {
+        Supervision::Sil => drive.frames.index.frames[i].expert_sw_rad,
+        Supervision::Ssil => {
+            let name = match spec.predictor {
+                Predictor::Ackermann => format!("ackermann_k{}", spec.k),
+                Predictor::Pid => "pid".to_owned(),
+            };
+            let labels = drive
+                .targets
+                .steering_wheel_rad
+                .get(&name)
+                .with_context(|| format!("no {name} labels: add {} to labels.k", spec.k))?;
+            labels.get(i).copied().flatten()
+        }
+    })
+}
+
+/// Trains `spec` on `drives` in the stage directory; resumes an interrupted run of the same
+/// stage. Returns the summary and the files to keep (`model.safetensors`, `history.json`).
+///
+/// # Errors
+/// On empty sets, network failures, IO failures, or an interruption (then the checkpoint is
+/// kept and a rerun resumes).
+pub fn train(
+    spec: &ModelSpec,
+    settings: &TrainSettings,
+    seed: u64,
+    drives: &[TrainingDrive],
+    ctx: &StageCtx,
+) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
+    let net = spec.net_config();
+    let shape = net.backbone.input();
+    let (mut train_set, mut val_set) = (ByteSamples::new(shape), ByteSamples::new(shape));
+    let (mut skipped, mut degenerate) = (0, 0);
+    for d in drives {
+        let n = d.frames.index.frames.len();
+        #[allow(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            clippy::cast_precision_loss
+        )]
+        let val_from = n - ((n as f64 * settings.validation_fraction).round() as usize).min(n);
+        for i in 0..n {
+            let Some(target) = target_of(spec, d, i)? else {
+                skipped += 1;
+                continue;
+            };
+            let flagged = spec.supervision == Supervision::Ssil
+                && d.targets.degenerate.get(i).copied().unwrap_or(false);
+            #[allow(clippy::cast_possible_truncation)]
+            let labels = Labels {
+                instruction: d.frames.index.frames[i].instruction,
+                target: target as f32,
+                weight: if flagged { settings.degenerate_weight } else { 1.0 },
+            };
+            if i >= val_from {
+                val_set.push(&d.frames, i, labels)?;
+            } else {
+                degenerate += usize::from(flagged);
+                train_set.push(&d.frames, i, labels)?;
+            }
+        }
+    }
+    if train_set.len() < settings.batch_size.min(2) {
+        bail!("{}: only {} training samples", spec.name(), train_set.len());
+    }
+    let targets: Vec<f64> = train_set.labels().iter().map(|l| f64::from(l.target)).collect();
+    let mean = targets.iter().sum::<f64>() / targets.len() as f64;
+    let std = (targets.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / targets.len() as f64).sqrt();
+    let scale = std.max(0.05);
+    #[allow(clippy::cast_possible_truncation)]
+    {
+        train_set.scale_targets(scale as f32);
+        val_set.scale_targets(scale as f32);
+    }
+
+    let config = TrainConfig {
+        epochs: settings.epochs,
+        batch_size: settings.batch_size,
+        optimizer: AdamWConfig {
+            lr: settings.lr,
+            ..AdamWConfig::default()
+        },
+        schedule: LrSchedule::WarmupCosine {
+            warmup_steps: settings.warmup_steps,
+            final_fraction: 0.05,
+        },
+        seed,
+        use_sample_weights: true,
+        drop_last: false,
+        checkpoint_every_steps: Some(settings.checkpoint_every_steps),
+        eval_batch_size: 64,
+    };
+    let ckpt = ctx.dir.join("checkpoints");
+    let mut resumed_from_step = None;
+    let mut trainer = if ctx.resuming && ckpt.join("last.safetensors").is_file() {
+        let t = Trainer::resume(&ckpt)?;
+        if t.config() != &config || t.model().config() != &net {
+            bail!("{}: checkpoint of another configuration", ckpt.display());
+        }
+        resumed_from_step = Some(t.global_step());
+        t
+    } else {
+        Trainer::new(&net, config.clone())?.with_checkpoint_dir(&ckpt)
+    };
+    let steps_per_epoch = train_set.len().div_ceil(settings.batch_size);
+    let total = steps_per_epoch * settings.epochs;
+    let bar = progress_bar(total, "steps", format!("train {}", spec.name()));
+    #[allow(clippy::cast_possible_truncation)]
+    bar.set_position(resumed_from_step.unwrap_or(0).min(total as u64));
+    let mut step_ms = Vec::new();
+    let mut last = std::time::Instant::now();
+    let mut on_event = |e: &Event| {
+        match e {
+            Event::Step(s) => {
+                step_ms.push(last.elapsed().as_secs_f64() * 1e3);
+                bar.inc(1);
+                bar.set_message(format!("loss {:.4}", s.loss));
+                tracing::debug!(model = %spec.name(), step = s.global_step, loss = s.loss, lr = s.lr);
+            }
+            Event::Epoch(s) => {
+                tracing::info!(model = %spec.name(), epoch = s.epoch, train_loss = s.train_loss, val = ?s.val_mse);
+            }
+        }
+        last = std::time::Instant::now();
+        let budget = STEPS_BEFORE_INTERRUPT.load(Ordering::Relaxed);
+        if matches!(e, Event::Step(_)) && budget != u64::MAX {
+            STEPS_BEFORE_INTERRUPT.store(budget.saturating_sub(1), Ordering::Relaxed);
+        }
+        if INTERRUPTED.load(Ordering::Relaxed) || STEPS_BEFORE_INTERRUPT.load(Ordering::Relaxed) == 0 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    let val = (!val_set.is_empty()).then_some(&val_set as &dyn driving_net::SampleSource);
+    let report = trainer.fit(&train_set, val, &mut on_event)?;
+    bar.finish_and_clear();
+    if !report.completed {
+        bail!(
+            "interrupted at step {} of {total}; the checkpoint in {} is kept and a rerun resumes from it",
+            report.global_step,
+            ckpt.display()
+        );
+    }
+    let kept = if val.is_some() && ckpt.join("best.safetensors").is_file() {
+        ckpt.join("best.safetensors")
+    } else {
+        ckpt.join("model.safetensors")
+    };
+    let model_file = ctx.dir.join("model.safetensors");
+    std::fs::copy(&kept, &model_file)
+        .with_context(|| format!("{} → {}: cannot copy", kept.display(), model_file.display()))?;
+    let history_file = ctx.dir.join("history.json");
+    write_atomic(
+        &history_file,
+        serde_json::to_string_pretty(&report.history)?.as_bytes(),
+    )?;
+    step_ms.sort_by(f64::total_cmp);
+    Ok((
+        TrainSummary {
+            train_samples: train_set.len(),
+            val_samples: val_set.len(),
+            skipped_frames: skipped,
+            degenerate_samples: degenerate,
+            target_scale_rad: scale,
+            best_epoch: report.best.map(|b| b.0),
+            val_mse_rad2: report.best.map(|b| b.1 * scale * scale),
+            history: report.history,
+            resumed_from_step,
+            median_step_ms: step_ms.get(step_ms.len() / 2).copied().unwrap_or(0.0),
+        },
+        vec![model_file, history_file],
+    ))
+}
+
+/// The open-loop stage's summary.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct OpenLoopSummary {
+    /// Test frames scored (those with an expert label).
+    pub frames: usize,
+    /// MSE of the steering-wheel angle against the expert's, rad².
+    pub mse_rad2: f64,
+    /// The same per instruction: (name, frames, MSE rad²).
+    pub per_instruction: Vec<(String, usize, f64)>,
+    /// MSE of always predicting 0 (the trivial baseline), rad².
+    pub zero_baseline_mse_rad2: f64,
+}
+
+/// A trained model and the scale of its output.
+pub struct Policy {
+    /// The network.
+    pub model: Model,
+    /// Multiplies the network's output to give radians.
+    pub target_scale_rad: f64,
+}
+
+impl Policy {
+    /// Loads `model.safetensors` of a train stage.
+    ///
+    /// # Errors
+    /// When the file cannot be read.
+    pub fn load(path: &Path, target_scale_rad: f64) -> anyhow::Result<Self> {
+        Ok(Self {
+            model: Model::load(path).with_context(|| format!("{}: cannot load", path.display()))?,
+            target_scale_rad,
+        })
+    }
+}
+
+/// Scores `policy` on the test frames; writes `predictions.csv`.
+///
+/// # Errors
+/// On network or IO failures, or a test drive without expert labels.
+pub fn open_loop(
+    policy: &Policy,
+    test: &FrameTable,
+    dir: &Path,
+) -> anyhow::Result<(OpenLoopSummary, Vec<PathBuf>)> {
+    let shape = policy.model.config().backbone.input();
+    let mut set = ByteSamples::new(shape);
+    let mut frames = Vec::new();
+    for (i, f) in test.index.frames.iter().enumerate() {
+        if let Some(t) = f.expert_sw_rad {
+            #[allow(clippy::cast_possible_truncation)]
+            set.push(
+                test,
+                i,
+                Labels {
+                    instruction: f.instruction,
+                    target: t as f32,
+                    weight: 1.0,
+                },
+            )?;
+            frames.push(i);
+        }
+    }
+    if set.is_empty() {
+        bail!("the test drive has no expert labels");
+    }
+    let mut pred = Vec::with_capacity(set.len());
+    let idx: Vec<usize> = (0..set.len()).collect();
+    for chunk in idx.chunks(64) {
+        let b = load_batch(&set, chunk)?;
+        pred.extend(
+            policy
+                .model
+                .predict(&b.images, &b.instructions)?
+                .into_iter()
+                .map(|p| f64::from(p) * policy.target_scale_rad),
+        );
+    }
+    let mut csv = String::from("frame,t_s,instruction,expert_sw_rad,predicted_sw_rad\n");
+    let mut by_instr = [(0usize, 0f64); 4];
+    let (mut se, mut se0) = (0.0, 0.0);
+    for ((&i, l), p) in frames.iter().zip(set.labels()).zip(&pred) {
+        let t = f64::from(l.target);
+        se += (p - t).powi(2);
+        se0 += t * t;
+        let slot = &mut by_instr[l.instruction.min(3)];
+        slot.0 += 1;
+        slot.1 += (p - t).powi(2);
+        #[allow(clippy::cast_precision_loss)]
+        let t_s = test.index.frames[i].t_ns as f64 * 1e-9;
+        csv.push_str(&format!(
+            "{i},{t_s:.3},{},{t:.6},{p:.6}\n",
+            instruction_name(l.instruction)
+        ));
+    }
+    let n = pred.len() as f64;
+    let file = dir.join("predictions.csv");
+    write_atomic(&file, csv.as_bytes())?;
+    Ok((
+        OpenLoopSummary {
+            frames: pred.len(),
+            mse_rad2: se / n,
+            per_instruction: by_instr
+                .iter()
+                .enumerate()
+                .filter(|(_, (c, _))| *c > 0)
+                .map(|(k, (c, s))| (instruction_name(k).to_owned(), *c, s / *c as f64))
+                .collect(),
+            zero_baseline_mse_rad2: se0 / n,
+        },
+        vec![file],
+    ))
+}
