@@ -51,6 +51,10 @@ pub struct TrainConfig {
     pub checkpoint_every_steps: Option<u64>,
     /// Batch size for validation.
     pub eval_batch_size: usize,
+    /// Only the variables whose names start with one of these prefixes are updated (e.g.
+    /// `["head."]` to fit a new head on frozen features); `None`: all.
+    #[serde(default)]
+    pub trainable: Option<Vec<String>>,
 }
 
 impl TrainConfig {
@@ -70,6 +74,7 @@ impl TrainConfig {
             drop_last: false,
             checkpoint_every_steps: None,
             eval_batch_size: 512,
+            trainable: None,
         }
     }
 
@@ -92,6 +97,7 @@ impl TrainConfig {
             drop_last: false,
             checkpoint_every_steps: Some(500),
             eval_batch_size: 64,
+            trainable: None,
         }
     }
 }
@@ -249,12 +255,21 @@ impl Trainer {
     /// A fresh trainer around an existing model (e.g. loaded weights to fine-tune).
     ///
     /// # Errors
-    /// When the batch size is 0.
+    /// When the batch size is 0 or no variable matches `config.trainable`.
     pub fn from_model(model: Model, config: TrainConfig) -> Result<Self> {
         if config.batch_size == 0 || config.eval_batch_size == 0 {
             return Err(Error::Config("batch sizes must be positive".into()));
         }
-        let optimizer = AdamW::new(model.params().vars()?, config.optimizer);
+        let mut vars = model.params().vars()?;
+        if let Some(prefixes) = &config.trainable {
+            vars.retain(|(name, _)| prefixes.iter().any(|p| name.starts_with(p.as_str())));
+            if vars.is_empty() {
+                return Err(Error::Config(format!(
+                    "no variable starts with any of {prefixes:?}"
+                )));
+            }
+        }
+        let optimizer = AdamW::new(vars, config.optimizer);
         let rng = shuffle_rng(config.seed);
         Ok(Self {
             model,

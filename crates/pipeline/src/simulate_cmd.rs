@@ -33,6 +33,9 @@ pub struct SimulateArgs {
     /// LiDAR columns per sweep.
     #[arg(long, default_value_t = 1024)]
     pub lidar_columns: usize,
+    /// The ego vehicle: a preset of `datasets/vehicles.toml` (wheelbase, steering ratio, lock).
+    #[arg(long, default_value = "q7")]
+    pub vehicle: String,
     /// Output folder for `<town>-s<seed>-r<route>.mcap` and `simulate.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -67,6 +70,20 @@ pub fn town_spec(town: &str) -> anyhow::Result<TownSpec> {
     TownSpec::from_toml(&read_text(path)?).with_context(|| path.display().to_string())
 }
 
+/// The simulated vehicle of a preset name.
+///
+/// # Errors
+/// For an unknown preset.
+pub fn sim_vehicle(name: &str) -> anyhow::Result<driving_sim::VehicleConfig> {
+    let params = ackermann_geometry::VehicleParams::preset(name).with_context(|| {
+        format!(
+            "--vehicle {name}: unknown preset ({})",
+            ackermann_geometry::VehicleParams::PRESETS.join(", ")
+        )
+    })?;
+    Ok(driving_sim::VehicleConfig::for_vehicle(params))
+}
+
 /// Simulates and records; returns one summary per route.
 pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
     let spec = town_spec(&args.town)?;
@@ -79,6 +96,7 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         other => bail!("--lidar-beams must be 0, 16, 32 or 64, got {other}"),
     };
     let mut config = SimConfig::default_q7();
+    config.vehicle = sim_vehicle(&args.vehicle)?;
     config.lidar = lidar.map(|l| l.with_columns(args.lidar_columns));
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // minutes → frames, bounded below
     let max_frames = (args.minutes.max(0.0) * 60e9 / config.frame_period_ns as f64) as usize;

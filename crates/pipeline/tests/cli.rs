@@ -306,6 +306,13 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(json["models"].as_array().map(Vec::len), Some(2));
+    // Table V ran: SIL on the small Zoe set against the SSIL features with a new head.
+    assert!(report.contains("vehicle `zoe`"), "{report}");
+    assert!(json["feature_learning"]["ssil_features_new_head"][2]["route_completion_pct"].is_f64());
+    assert!(
+        e.contains("train/fl-pilotnet-caca-ssil-k1-features-new-head:"),
+        "{e}"
+    );
     let mse = json["models"][0]["open_loop"]["mse_rad2"].as_f64().unwrap();
     assert!(mse.is_finite() && mse >= 0.0);
     for plot in [
@@ -391,4 +398,86 @@ fn simulate_rejects_unknown_towns() {
     let o = ssil(&["simulate", "--town", "atlantis", "--out", s(&dir.0)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("neither a built-in town"));
+}
+
+#[test]
+fn pipeline_trains_and_tests_on_recorded_bags_without_a_closed_loop() {
+    let dir = TempDir::new("pipeline-mcap");
+    let err = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
+    // Two recorded drives as a folder of ROS 2 bags: the first trains, the last is the test scene.
+    let bags = dir.0.join("bags");
+    let o = ssil(&[
+        "simulate",
+        "--town",
+        "town02",
+        "--routes",
+        "2",
+        "--minutes",
+        "0.08",
+        "--lidar-beams",
+        "16",
+        "--lidar-columns",
+        "512",
+        "--out",
+        s(&bags),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let config = dir.file("tiny.toml", TINY);
+    let out = dir.0.join("run");
+    let o = ssil(&[
+        "pipeline",
+        "--preset",
+        "smoke",
+        "--config",
+        s(&config),
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bags),
+        "--out-dir",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let e = err(&o);
+    assert!(
+        e.contains("labels/town02-s1-r0:") && !e.contains("labels/town02-s1-r1:"),
+        "{e}"
+    );
+    assert!(
+        e.contains("frames/town02-s1-r1:"),
+        "the last bag is the test scene: {e}"
+    );
+    assert!(
+        !e.contains("closed-loop/"),
+        "no closed loop on recorded data: {e}"
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("No closed loop on recorded data"), "{report}");
+    assert!(report.contains("Mcap at"), "{report}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert!(
+        json["models"][1]["open_loop"]["mse_rad2"]
+            .as_f64()
+            .unwrap()
+            .is_finite()
+    );
+    assert!(json["expert"].is_null());
+    // Naming a test scene that is not there is an error that says what to set.
+    let bad = dir.file("bad.toml", &format!("{TINY}[data]\ntest_scenes = [\"nope\"]\n"));
+    let o = ssil(&[
+        "pipeline",
+        "--preset",
+        "smoke",
+        "--config",
+        s(&bad),
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bags),
+        "--out-dir",
+        s(&dir.0.join("bad")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("data.test_scenes"), "{}", err(&o));
 }

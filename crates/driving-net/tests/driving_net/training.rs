@@ -243,3 +243,26 @@ fn events_report_progress_and_errors_are_values() {
         .is_err()
     );
 }
+
+#[test]
+fn only_the_trainable_variables_change_and_a_bad_prefix_is_an_error() {
+    let net = caca_net();
+    let data = dataset(net.backbone.input(), 12, 3);
+    let mut c = config(2, 4, 1e-3);
+    c.trainable = Some(vec!["head.".into()]);
+    let mut t = Trainer::new(&net, c.clone()).unwrap();
+    let before = bits(t.model());
+    t.fit(&data, None, &mut no_events).unwrap();
+    let after = bits(t.model());
+    let mut head_changed = false;
+    for ((name, b), (_, a)) in before.iter().zip(&after) {
+        if name.starts_with("head.") {
+            head_changed |= a != b;
+        } else {
+            assert_eq!(a, b, "{name} is frozen but changed");
+        }
+    }
+    assert!(head_changed, "the head did not train");
+    c.trainable = Some(vec!["nope.".into()]);
+    assert!(Trainer::new(&net, c).is_err());
+}

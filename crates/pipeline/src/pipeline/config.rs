@@ -28,6 +28,56 @@ pub struct PipelineConfig {
     pub models: Vec<ModelSpec>,
     /// Closed-loop evaluation in the test town.
     pub closed_loop: ClosedLoopSettings,
+    /// Recorded data (`--dataset nuscenes|a2d2|mcap`); unused on the synthetic world.
+    #[serde(default)]
+    pub data: DataSettings,
+    /// The paper's Table V (synthetic world only).
+    #[serde(default)]
+    pub feature_learning: FeatureLearningSettings,
+}
+
+/// Table V: features learnt by SSIL on the large pseudo-labelled set, a new head fitted on a
+/// small labelled set recorded with another vehicle, against SIL on that small set alone; both
+/// driven closed loop with the other vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeatureLearningSettings {
+    /// Whether to run it.
+    pub enabled: bool,
+    /// Town of the small labelled set (a training town).
+    pub town: String,
+    /// Seconds of the small labelled drive.
+    pub seconds: f64,
+    /// Vehicle preset of the small set and of the closed loop.
+    pub vehicle: String,
+    /// Backbone of both models (the features come from its CACA SSIL k = 1 model, which must
+    /// be among `models`).
+    pub backbone: Backbone,
+}
+
+impl Default for FeatureLearningSettings {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            town: "town01".into(),
+            seconds: 20.0,
+            vehicle: "zoe".into(),
+            backbone: Backbone::Transfuser,
+        }
+    }
+}
+
+/// Settings for a run on recorded data.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSettings {
+    /// Scenes held out for the open-loop test (default: the paper's split for nuScenes and
+    /// A2D2, `datasets/*/`; the last scene for a folder of bags).
+    pub test_scenes: Option<Vec<String>>,
+    /// Use at most this many training scenes (in dataset order).
+    pub max_train_scenes: Option<usize>,
+    /// Vehicle preset of the labels (default: `zoe` for nuScenes, `q7` for A2D2 and bags).
+    pub vehicle: Option<String>,
 }
 
 /// What is simulated.
@@ -152,7 +202,9 @@ fn ackermann() -> Predictor {
 }
 
 impl ModelSpec {
-    const fn new(backbone: Backbone, conditioning: Conditioning, supervision: Supervision) -> Self {
+    /// A model with k = 1 and the Ackermann predictor.
+    #[must_use]
+    pub const fn new(backbone: Backbone, conditioning: Conditioning, supervision: Supervision) -> Self {
         Self {
             backbone,
             conditioning,
@@ -275,6 +327,13 @@ impl PipelineConfig {
                     routes: 1,
                     max_seconds_per_route: 3.0,
                 },
+                data: DataSettings::default(),
+                feature_learning: FeatureLearningSettings {
+                    enabled: true,
+                    seconds: 6.0,
+                    backbone: Pilotnet,
+                    ..FeatureLearningSettings::default()
+                },
             },
             // ≤ 20 minutes on 2 cores: both backbones with CACA, SIL and SSIL.
             "quick" => Self {
@@ -306,6 +365,8 @@ impl PipelineConfig {
                     routes: 3,
                     max_seconds_per_route: 60.0,
                 },
+                data: DataSettings::default(),
+                feature_learning: FeatureLearningSettings::default(),
             },
             // Every comparison of the paper: 2 backbones × 3 conditionings × {SIL, SSIL}, the k
             // ablation and the PID predictor on Latent TransFuser + CACA.
@@ -354,6 +415,12 @@ impl PipelineConfig {
                     closed_loop: ClosedLoopSettings {
                         routes: 8,
                         max_seconds_per_route: 120.0,
+                    },
+                    data: DataSettings::default(),
+                    feature_learning: FeatureLearningSettings {
+                        enabled: true,
+                        seconds: 60.0,
+                        ..FeatureLearningSettings::default()
                     },
                 }
             }
@@ -431,6 +498,22 @@ impl PipelineConfig {
                 bail!("models: {} is listed twice", m.name());
             }
         }
+        let f = &self.feature_learning;
+        if f.enabled {
+            let features = self.models.iter().any(|m| {
+                m.backbone == f.backbone
+                    && m.conditioning == Conditioning::Caca
+                    && m.supervision == Supervision::Ssil
+                    && m.predictor == Predictor::Ackermann
+                    && m.k == 1
+            });
+            if !features {
+                bail!("feature_learning: needs a CACA SSIL k = 1 model of its backbone among `models`");
+            }
+            if f.seconds.is_nan() || f.seconds < 1.0 {
+                bail!("feature_learning.seconds must be ≥ 1");
+            }
+        }
         if self.closed_loop.max_seconds_per_route.is_nan() || self.closed_loop.max_seconds_per_route <= 0.0 {
             bail!("closed_loop.max_seconds_per_route must be positive");
         }
@@ -503,7 +586,7 @@ mod tests {
     #[test]
     fn toml_overrides_merge_into_the_preset() {
         let f = write(
-            "seed = 7\n[train]\nepochs = 9\n[[models]]\nbackbone = \"transfuser\"\nconditioning = \"self-attention\"\nsupervision = \"ssil\"\nk = 2\n",
+            "seed = 7\n[train]\nepochs = 9\n[feature_learning]\nenabled = false\n[[models]]\nbackbone = \"transfuser\"\nconditioning = \"self-attention\"\nsupervision = \"ssil\"\nk = 2\n",
         );
         let c = PipelineConfig::load("smoke", Some(&f.0)).expect("load");
         let smoke = PipelineConfig::preset("smoke").expect("smoke");
@@ -540,5 +623,13 @@ mod tests {
             "test town used for training"
         );
         assert!(PipelineConfig::preset("fast").is_err());
+        // Table V needs its features model.
+        let f =
+            write("[[models]]\nbackbone = \"pilotnet\"\nconditioning = \"caca\"\nsupervision = \"sil\"\n");
+        let e = format!(
+            "{:#}",
+            PipelineConfig::load("smoke", Some(&f.0)).expect_err("no features model")
+        );
+        assert!(e.contains("feature_learning"), "{e}");
     }
 }

@@ -10,9 +10,10 @@ use std::sync::atomic::Ordering;
 
 use anyhow::{Context as _, bail};
 use dataset_mcap::{BagWriter, ExpertLabel, WriterConfig};
-use driving_sim::{Leaderboard, RouteScore, RouteStatus, SimConfig, Simulation, World};
+use driving_sim::{Leaderboard, RouteScore, RouteStatus, SimConfig, Simulation, VehicleConfig, World};
 use serde::{Deserialize, Serialize};
 
+use super::config::ClosedLoopSettings;
 use super::learn::{INTERRUPTED, Policy};
 use super::samples::{fit_to, normalise_into};
 use crate::fsio::{progress_bar, write_atomic};
@@ -82,26 +83,28 @@ fn result_of(s: &RouteScore) -> RouteResult {
     }
 }
 
-/// Drives the first `routes` evaluation routes of `world` with `policy` (`None`: the expert)
-/// for at most `max_seconds` each. Writes `traces.json` and, when `record` is set, the first
+/// Drives the first `settings.routes` evaluation routes of `world` in `vehicle` with `policy`
+/// (`None`: the expert) for at most `settings.max_seconds_per_route` each. Writes `traces.json` and, when `record` is set, the first
 /// drive as `drive.mcap`.
 ///
 /// # Errors
 /// On simulator, network or IO failures, or an interruption.
 pub fn run(
     world: &World,
+    vehicle: &VehicleConfig,
     policy: Option<&Policy>,
-    routes: usize,
-    max_seconds: f64,
+    settings: &ClosedLoopSettings,
     record: bool,
     label: &str,
     dir: &Path,
 ) -> anyhow::Result<(ClosedLoopSummary, Vec<PathBuf>)> {
     let mut config = SimConfig::default_q7();
+    config.vehicle = vehicle.clone();
     config.lidar = None;
     if policy.is_none() {
         config.camera = None;
     }
+    let (routes, max_seconds) = (settings.routes, settings.max_seconds_per_route);
     #[allow(
         clippy::cast_possible_truncation,
         clippy::cast_sign_loss,

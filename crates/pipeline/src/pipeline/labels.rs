@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use ackermann_geometry::{AckermannConfig, Label, PidConfig, VehicleParams, ackermann_labels, pid_labels};
 use anyhow::{Context as _, bail};
-use dataset::DrivingDataset as _;
+use dataset::DrivingDataset;
 use lidar_odometry::OdometryConfig;
 use serde::{Deserialize, Serialize};
 use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
@@ -49,19 +49,19 @@ pub struct LabelScore {
     pub degenerate_valid: usize,
 }
 
-/// The odometry's accuracy on one drive.
+/// The odometry's accuracy on one drive (the error fields need ground truth).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct OdometryScore {
     /// Frames.
     pub frames: usize,
-    /// Driven distance, m.
+    /// Driven distance (ground truth, else the odometry's), m.
     pub distance_m: f64,
     /// APE translation RMSE after SE(3) alignment, m.
-    pub ape_m: f64,
+    pub ape_m: Option<f64>,
     /// RPE translation per frame, RMSE, m.
-    pub rpe_m: f64,
+    pub rpe_m: Option<f64>,
     /// RPE rotation per frame, RMSE, degrees.
-    pub rpe_deg: f64,
+    pub rpe_deg: Option<f64>,
     /// KITTI segment translation error, % (drives ≥ 100 m).
     pub kitti_percent: Option<f64>,
     /// Frames flagged degenerate.
@@ -131,31 +131,31 @@ fn score(
     }
 }
 
-/// Runs odometry and labelling on `bag` into `dir`; returns the summary and the files written.
+/// Runs odometry and labelling on scene `scene` of `ds` into `dir`; returns the summary and the
+/// files written. Ground truth, where the dataset has it, gives the odometry's errors and the
+/// oracle labels.
 ///
 /// # Errors
-/// When the bag cannot be read, has too few frames or lacks ground truth.
+/// When a frame cannot be read or lacks its LiDAR sweep, or the scene has too few frames.
 pub fn run(
-    bag: &Path,
+    ds: &dyn DrivingDataset,
+    scene: usize,
     odometry: &str,
     ks: &[usize],
     vehicle: &VehicleParams,
     dir: &Path,
 ) -> anyhow::Result<(LabelsSummary, Vec<PathBuf>)> {
     let t0 = std::time::Instant::now();
-    let ds = dataset_mcap::McapDataset::open(bag, dataset_mcap::ReaderConfig::ssil())?;
-    let n = ds.scenes().first().map_or(0, |s| s.frames);
+    let info = ds.scenes().get(scene).context("no such scene")?.clone();
+    let n = info.frames;
     if n < 10 {
-        bail!("{}: only {n} frames, odometry needs at least 10", bag.display());
+        bail!("{}: only {n} frames, odometry needs at least 10", info.name);
     }
-    let so = scene_odometry::run(&ds, 0, odometry_preset(odometry)?)?;
+    let so = scene_odometry::run(ds, scene, odometry_preset(odometry)?)?;
     let seconds = t0.elapsed().as_secs_f64();
     let vehicle_from_lidar = so.vehicle_from_lidar.unwrap_or_else(Pose::identity);
     let est = &so.estimate;
-    let truth = so
-        .truth
-        .as_ref()
-        .with_context(|| format!("{}: frames without ground truth", bag.display()))?;
+    let truth = so.truth.as_ref();
     let mut files = Vec::new();
     let mut put = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
         let p = dir.join(name);
@@ -164,17 +164,33 @@ pub fn run(
         Ok(())
     };
     put("poses.tum", text::write_tum(est).as_bytes())?;
-    put("ground_truth.tum", text::write_tum(truth).as_bytes())?;
-    let ape_se3 = ape(est.poses(), truth.poses(), Alignment::Se3)?;
-    let rpe_1 = rpe(est.poses(), truth.poses(), Delta::Frames(1))?;
-    let kitti = kitti_segment_errors(est.poses(), truth.poses()).ok();
+    let (mut ape_m, mut rpe_m, mut rpe_deg, mut kitti_percent) = (None, None, None, None);
+    if let Some(truth) = truth {
+        put("ground_truth.tum", text::write_tum(truth).as_bytes())?;
+        ape_m = Some(
+            ape(est.poses(), truth.poses(), Alignment::Se3)?
+                .translation_m
+                .rmse,
+        );
+        let r = rpe(est.poses(), truth.poses(), Delta::Frames(1))?;
+        rpe_m = Some(r.translation_m.rmse);
+        rpe_deg = Some(r.rotation_deg.rmse);
+        kitti_percent = kitti_segment_errors(est.poses(), truth.poses())
+            .ok()
+            .map(|k| k.translation_percent);
+    }
     let odometry_score = OdometryScore {
         frames: n,
-        distance_m: truth.path_lengths_m().last().copied().unwrap_or(0.0),
-        ape_m: ape_se3.translation_m.rmse,
-        rpe_m: rpe_1.translation_m.rmse,
-        rpe_deg: rpe_1.rotation_deg.rmse,
-        kitti_percent: kitti.map(|k| k.translation_percent),
+        distance_m: truth
+            .unwrap_or(est)
+            .path_lengths_m()
+            .last()
+            .copied()
+            .unwrap_or(0.0),
+        ape_m,
+        rpe_m,
+        rpe_deg,
+        kitti_percent,
         degenerate: so.degenerate.iter().filter(|d| **d).count(),
         seconds,
     };
@@ -190,7 +206,8 @@ pub fn run(
         ..Targets::default()
     };
     let mut scores = Vec::new();
-    for (source, traj) in [("odometry", est), ("true poses", truth)] {
+    let sources = std::iter::once(("odometry", est)).chain(truth.map(|t| ("true poses", t)));
+    for (source, traj) in sources {
         let flags = (source == "odometry").then_some(so.degenerate.as_slice());
         let tag = source.replace(' ', "_");
         let mut all: Vec<(String, Vec<Label>)> = Vec::new();

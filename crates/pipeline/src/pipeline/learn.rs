@@ -58,9 +58,11 @@ pub struct TrainSummary {
     pub median_step_ms: f64,
 }
 
+/// The target of the `i`-th extracted frame.
 fn target_of(spec: &ModelSpec, drive: &TrainingDrive, i: usize) -> anyhow::Result<Option<f64>> {
+    let meta = &drive.frames.index.frames[i];
     Ok(match spec.supervision {
-        Supervision::Sil => drive.frames.index.frames[i].expert_sw_rad,
+        Supervision::Sil => meta.expert_sw_rad,
         Supervision::Ssil => {
             let name = match spec.predictor {
                 Predictor::Ackermann => format!("ackermann_k{}", spec.k),
@@ -71,12 +73,21 @@ fn target_of(spec: &ModelSpec, drive: &TrainingDrive, i: usize) -> anyhow::Resul
                 .steering_wheel_rad
                 .get(&name)
                 .with_context(|| format!("no {name} labels: add {} to labels.k", spec.k))?;
-            labels.get(i).copied().flatten()
+            labels.get(meta.index).copied().flatten()
         }
     })
 }
 
-/// Trains `spec` on `drives` in the stage directory; resumes an interrupted run of the same
+/// Start from trained weights and update only some of them (Table V: a new head on frozen
+/// features).
+pub struct FineTune {
+    /// `model.safetensors` to start from.
+    pub init: PathBuf,
+    /// Name prefixes of the variables to train (`head.`).
+    pub trainable: Vec<String>,
+}
+
+/// Trains `spec` on `drives` in the stage directory (from `fine_tune`'s weights when given); resumes an interrupted run of the same
 /// stage. Returns the summary and the files to keep (`model.safetensors`, `history.json`).
 ///
 /// # Errors
@@ -87,6 +98,7 @@ pub fn train(
     settings: &TrainSettings,
     seed: u64,
     drives: &[TrainingDrive],
+    fine_tune: Option<&FineTune>,
     ctx: &StageCtx,
 ) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
     let net = spec.net_config();
@@ -106,8 +118,9 @@ pub fn train(
                 skipped += 1;
                 continue;
             };
+            let frame = d.frames.index.frames[i].index;
             let flagged = spec.supervision == Supervision::Ssil
-                && d.targets.degenerate.get(i).copied().unwrap_or(false);
+                && d.targets.degenerate.get(frame).copied().unwrap_or(false);
             #[allow(clippy::cast_possible_truncation)]
             let labels = Labels {
                 instruction: d.frames.index.frames[i].instruction,
@@ -151,6 +164,7 @@ pub fn train(
         drop_last: false,
         checkpoint_every_steps: Some(settings.checkpoint_every_steps),
         eval_batch_size: 64,
+        trainable: fine_tune.map(|f| f.trainable.clone()),
     };
     let ckpt = ctx.dir.join("checkpoints");
     let mut resumed_from_step = None;
@@ -161,6 +175,12 @@ pub fn train(
         }
         resumed_from_step = Some(t.global_step());
         t
+    } else if let Some(f) = fine_tune {
+        let model = Model::load(&f.init).with_context(|| format!("{}: cannot load", f.init.display()))?;
+        if model.config() != &net {
+            bail!("{}: a different network than {}", f.init.display(), spec.name());
+        }
+        Trainer::from_model(model, config.clone())?.with_checkpoint_dir(&ckpt)
     } else {
         Trainer::new(&net, config.clone())?.with_checkpoint_dir(&ckpt)
     };

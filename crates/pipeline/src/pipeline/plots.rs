@@ -117,7 +117,8 @@ pub fn write_all(
             .iter()
             .zip(label_dirs.iter().zip(&r.labels))
         {
-            let truth = xy_of(&ld.join("ground_truth.tum"))?;
+            let gt = ld.join("ground_truth.tum");
+            let truth = if gt.is_file() { xy_of(&gt)? } else { Vec::new() };
             let est = xy_of(&ld.join("poses.tum"))?;
             let (xr, yr) = square(&[truth.clone(), est.clone()].concat());
             let mut chart = ChartBuilder::on(area)
@@ -262,21 +263,24 @@ pub fn write_all(
     let mut drives_cl: Vec<(String, PathBuf)> = r
         .models
         .iter()
+        .filter(|m| m.closed_loop.is_some())
         .map(|m| (m.spec.name(), out.join("closed-loop").join(m.spec.name())))
         .collect();
-    drives_cl.push(("expert".into(), out.join("closed-loop/expert")));
+    if r.expert.is_some() {
+        drives_cl.push(("expert".into(), out.join("closed-loop/expert")));
+    }
     for (name, d) in drives_cl {
         let traces: Vec<super::drive::Trace> = serde_json::from_str(&read_text(&d.join("traces.json"))?)
             .with_context(|| format!("{}: malformed", d.join("traces.json").display()))?;
         let summary = if name == "expert" {
-            &r.expert
+            r.expert.as_ref()
         } else {
-            &r.models
+            r.models
                 .iter()
                 .find(|m| m.spec.name() == name)
-                .context("model")?
-                .closed_loop
-        };
+                .and_then(|m| m.closed_loop.as_ref())
+        }
+        .context("closed-loop summary")?;
         let (rows, cols) = grid(traces.len());
         #[allow(clippy::cast_possible_truncation)]
         let size = (W, 400 * rows as u32);
@@ -314,8 +318,10 @@ pub fn write_all(
                 if let Some(s) = res {
                     chart
                         .draw_series(
+                            // The outside-route-lanes entry is a share of the route, not a place.
                             s.infractions
                                 .iter()
+                                .filter(|(kind, _, _)| kind != "outside_route_lanes")
                                 .map(|(_, x, y)| Cross::new((*x, *y), 6, PALETTE[3].stroke_width(2))),
                         )
                         .map_err(err)?;

@@ -23,10 +23,23 @@ pub struct ModelResult {
     pub train: TrainSummary,
     /// Open loop on the test town.
     pub open_loop: OpenLoopSummary,
-    /// Closed loop on the test town.
-    pub closed_loop: ClosedLoopSummary,
+    /// Closed loop on the test town (synthetic data only).
+    pub closed_loop: Option<ClosedLoopSummary>,
     /// The kept weights.
     pub model_file: PathBuf,
+}
+
+/// Table V's two models: (stage label, training, closed loop).
+#[derive(Debug, Clone, Serialize)]
+pub struct FeatureLearningResult {
+    /// Vehicle of the small labelled set and the closed loop.
+    pub vehicle: String,
+    /// Frames of the small labelled set.
+    pub small_frames: usize,
+    /// SIL on the small set alone.
+    pub sil_small: (String, TrainSummary, ClosedLoopSummary),
+    /// SSIL features (large pseudo-labelled set) with a new head fitted on the small set.
+    pub ssil_features_new_head: (String, TrainSummary, ClosedLoopSummary),
 }
 
 /// Everything the report shows.
@@ -34,6 +47,8 @@ pub struct ModelResult {
 pub struct Report {
     /// Preset name.
     pub preset: String,
+    /// Where the data came from (one line).
+    pub source: String,
     /// The settings in force.
     pub config: PipelineConfig,
     /// Vehicle preset of the labels (the simulated vehicle).
@@ -44,8 +59,10 @@ pub struct Report {
     pub test_frames: usize,
     /// Per model.
     pub models: Vec<ModelResult>,
-    /// The expert driving the same closed-loop routes.
-    pub expert: ClosedLoopSummary,
+    /// The expert driving the same closed-loop routes (synthetic data only).
+    pub expert: Option<ClosedLoopSummary>,
+    /// Table V, when run.
+    pub feature_learning: Option<FeatureLearningResult>,
     /// Wall-clock seconds of this run (cached stages cost nothing).
     pub seconds: f64,
 }
@@ -107,6 +124,17 @@ fn is_main_ssil(s: &ModelSpec) -> bool {
     s.supervision == Supervision::Ssil && s.predictor == Predictor::Ackermann && s.k == 1
 }
 
+/// A closed-loop figure of a model that may not exist or not have been driven.
+fn cl(m: Option<&ModelResult>, f: impl Fn(&ClosedLoopSummary) -> f64) -> String {
+    match m {
+        None => "not trained".into(),
+        Some(m) => m
+            .closed_loop
+            .as_ref()
+            .map_or("—".into(), |c| format!("{:.1}", f(c))),
+    }
+}
+
 fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "—".to_owned(), |x| format!("{x:.digits$}"))
 }
@@ -117,29 +145,26 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 pub fn markdown(r: &Report) -> String {
     let mut o = String::new();
     let c = &r.config;
-    let s = &c.simulate;
     let train_frames: usize = r.labels.iter().map(|(_, l)| l.odometry.frames).sum();
     let _ = writeln!(o, "# SSIL pipeline report — preset `{}`\n", r.preset);
     let _ = writeln!(
         o,
-        "Synthetic world, seed {}. Training towns {} ({} × {:.0} s each, {train_frames} frames, LiDAR {} beams × {} columns); \
-         held-out test town {} ({} open-loop frames; {} closed-loop route(s) of at most {:.0} s). Vehicle {} for the simulator \
-         and the labels. Every network sees the 256 × 64 front camera and the route instruction. Models are selected on \
-         the last {:.0} % of each training drive, never on the test town. This run took {:.0} s (cached stages are reused).\n",
-        c.seed,
-        s.train_towns.join(", "),
-        s.routes_per_town,
-        s.seconds_per_route,
-        s.lidar_beams,
-        s.lidar_columns,
-        s.test_town,
+        "{} ({train_frames} training frames, {} test frames). Vehicle {} for the labels. Every network sees the front \
+         camera at 256 × 64 and the route instruction. Models are selected on the last {:.0} % of each training drive, \
+         never on the test data. This run took {:.0} s (cached stages are reused).\n",
+        r.source,
         r.test_frames,
-        c.closed_loop.routes,
-        c.closed_loop.max_seconds_per_route,
         r.vehicle,
         100.0 * c.train.validation_fraction,
         r.seconds
     );
+    if r.expert.is_some() {
+        let _ = writeln!(
+            o,
+            "Closed loop: {} route(s) of the test town, at most {:.0} s each.\n",
+            c.closed_loop.routes, c.closed_loop.max_seconds_per_route
+        );
+    }
     let _ = writeln!(
         o,
         "Units: steering-wheel angle in rad (positive = right), MSE in rad². The paper's numbers are from real datasets \
@@ -195,19 +220,42 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(
             o,
             "| {name} | {} | {} | {} | {} | {} | {} |",
-            opt(sil.map(|m| m.closed_loop.route_completion_pct), 1),
-            opt(ssil.map(|m| m.closed_loop.route_completion_pct), 1),
-            opt(sil.map(|m| m.closed_loop.driving_score_pct), 1),
-            opt(ssil.map(|m| m.closed_loop.driving_score_pct), 1),
+            opt(
+                sil.and_then(|m| m.closed_loop.as_ref())
+                    .map(|c| c.route_completion_pct),
+                1
+            ),
+            opt(
+                ssil.and_then(|m| m.closed_loop.as_ref())
+                    .map(|c| c.route_completion_pct),
+                1
+            ),
+            opt(
+                sil.and_then(|m| m.closed_loop.as_ref())
+                    .map(|c| c.driving_score_pct),
+                1
+            ),
+            opt(
+                ssil.and_then(|m| m.closed_loop.as_ref())
+                    .map(|c| c.driving_score_pct),
+                1
+            ),
             paper.map_or("—".into(), |p| format!("{} / {}", p.1[0], p.1[1])),
             paper.map_or("—".into(), |p| format!("{} / {}", p.1[2], p.1[3])),
         );
     }
-    let _ = writeln!(
-        o,
-        "| expert (reference) | {:.1} | | {:.1} | | | |",
-        r.expert.route_completion_pct, r.expert.driving_score_pct
-    );
+    match &r.expert {
+        Some(e) => {
+            let _ = writeln!(
+                o,
+                "| expert (reference) | {:.1} | | {:.1} | | | |",
+                e.route_completion_pct, e.driving_score_pct
+            );
+        }
+        None => {
+            let _ = writeln!(o, "\nNo closed loop on recorded data: it needs the simulator.");
+        }
+    }
 
     // Table III and IV.
     let _ = writeln!(
@@ -234,14 +282,8 @@ pub fn markdown(r: &Report) -> String {
             "| {k} | {} | {} | {} | {} | {} |",
             opt(pooled(r, &name, "odometry").map(|p| p.0), 5),
             opt(pooled(r, &name, "true poses").map(|p| p.0), 5),
-            m.map_or("not trained".into(), |m| format!(
-                "{:.1}",
-                m.closed_loop.route_completion_pct
-            )),
-            m.map_or("not trained".into(), |m| format!(
-                "{:.1}",
-                m.closed_loop.driving_score_pct
-            )),
+            cl(m, |c| c.route_completion_pct),
+            cl(m, |c| c.driving_score_pct),
             paper.map_or("—".into(), |p| format!("{} / {} / {}", p.1, p.2, p.3)),
         );
     }
@@ -267,26 +309,40 @@ pub fn markdown(r: &Report) -> String {
             o,
             "| {name} | {} | {} | {} | {} / {} / {} |",
             opt(pooled(r, key, "odometry").map(|p| p.0), 5),
-            m.map_or("not trained".into(), |m| format!(
-                "{:.1}",
-                m.closed_loop.route_completion_pct
-            )),
-            m.map_or("not trained".into(), |m| format!(
-                "{:.1}",
-                m.closed_loop.driving_score_pct
-            )),
+            cl(m, |c| c.route_completion_pct),
+            cl(m, |c| c.driving_score_pct),
             paper.0,
             paper.1,
             paper.2
         );
     }
-    let _ = writeln!(
-        o,
-        "\n## Table V — feature learning\n\nNot run: this version has no head-only fine-tuning stage (features from a large \
-         pseudo-labelled set, head from a small labelled set of another vehicle). The paper reports SIL on the small set \
-         RC 13 / DS 8 against SSIL features + small set RC 24 / DS 13.\n"
-    );
-
+    let _ = writeln!(o, "\n## Table V — feature learning (closed loop, RC % / DS %)\n");
+    match &r.feature_learning {
+        Some(f) => {
+            let _ = writeln!(
+                o,
+                "Small labelled set: {} frames recorded with vehicle `{}` (the large pseudo-labelled set is the SSIL \
+                 training set, vehicle {}); both models drive the test town with `{}`.\n",
+                f.small_frames, f.vehicle, r.vehicle, f.vehicle
+            );
+            let _ = writeln!(o, "| model | RC | DS | paper RC / DS |\n|---|---|---|---|");
+            for ((name, _, c), paper) in [(&f.sil_small, "13 / 8"), (&f.ssil_features_new_head, "24 / 13")] {
+                let _ = writeln!(
+                    o,
+                    "| `{name}` | {:.1} | {:.1} | {paper} |",
+                    c.route_completion_pct, c.driving_score_pct
+                );
+            }
+        }
+        None => {
+            let _ = writeln!(
+                o,
+                "Not run in this preset (set `[feature_learning] enabled = true`; the `paper` preset does). The paper \
+                 reports SIL on the small set RC 13 / DS 8 against SSIL features + small set RC 24 / DS 13."
+            );
+        }
+    }
+    let _ = writeln!(o);
     // Odometry and labels.
     let _ = writeln!(o, "## Odometry (h1) against ground truth, per training drive\n");
     let _ = writeln!(
@@ -297,12 +353,12 @@ pub fn markdown(r: &Report) -> String {
         let d = &l.odometry;
         let _ = writeln!(
             o,
-            "| {name} | {} | {:.0} | {:.3} | {:.4} | {:.4} | {} | {} | {:.1} |",
+            "| {name} | {} | {:.0} | {} | {} | {} | {} | {} | {:.1} |",
             d.frames,
             d.distance_m,
-            d.ape_m,
-            d.rpe_m,
-            d.rpe_deg,
+            opt(d.ape_m, 3),
+            opt(d.rpe_m, 4),
+            opt(d.rpe_deg, 4),
             opt(d.kitti_percent, 3),
             d.degenerate,
             d.seconds
@@ -387,7 +443,10 @@ fn findings(r: &Report) -> Vec<String> {
             continue;
         };
         let ratio = ss.open_loop.mse_rad2 / m.open_loop.mse_rad2;
-        let dds = ss.closed_loop.driving_score_pct - m.closed_loop.driving_score_pct;
+        let dds = match (&ss.closed_loop, &m.closed_loop) {
+            (Some(a), Some(b)) => a.driving_score_pct - b.driving_score_pct,
+            _ => 0.0,
+        };
         let verdict = if (0.8..=1.25).contains(&ratio) && dds.abs() <= 10.0 {
             "agrees with the paper (SSIL ≈ SIL)"
         } else {
@@ -453,17 +512,19 @@ fn findings(r: &Report) -> Vec<String> {
                 .into(),
         );
     }
-    if let Some(m) = r.models.iter().max_by(|a, b| {
-        a.closed_loop
-            .driving_score_pct
-            .total_cmp(&b.closed_loop.driving_score_pct)
-    }) && m.closed_loop.driving_score_pct < 0.5 * r.expert.driving_score_pct
+    let best_ds = r
+        .models
+        .iter()
+        .filter_map(|m| m.closed_loop.as_ref().map(|c| c.driving_score_pct))
+        .max_by(f64::total_cmp);
+    if let (Some(best), Some(expert)) = (best_ds, &r.expert)
+        && best < 0.5 * expert.driving_score_pct
     {
         out.push(format!(
                 "Closed loop, every model is far from the expert (best DS {:.1} % vs {:.1} %): with this little training data and \
                  no noise injection in the recordings, covariate shift dominates; read Table II as a smoke test of the loop, \
                  not as evidence for or against the paper.",
-                m.closed_loop.driving_score_pct, r.expert.driving_score_pct
+                best, expert.driving_score_pct
             ));
     }
     out
@@ -473,21 +534,30 @@ fn findings(r: &Report) -> Vec<String> {
 #[must_use]
 pub fn summary_lines(r: &Report) -> String {
     let mut o = String::from("model                           test MSE   RC %   DS %\n");
+    let rc =
+        |c: Option<&ClosedLoopSummary>| c.map_or("—".into(), |c| format!("{:.1}", c.route_completion_pct));
+    let ds =
+        |c: Option<&ClosedLoopSummary>| c.map_or("—".into(), |c| format!("{:.1}", c.driving_score_pct));
     for m in &r.models {
         let _ = writeln!(
             o,
-            "{:<30} {:>9.4} {:>6.1} {:>6.1}",
+            "{:<30} {:>9.4} {:>6} {:>6}",
             m.spec.name(),
             m.open_loop.mse_rad2,
-            m.closed_loop.route_completion_pct,
-            m.closed_loop.driving_score_pct
+            rc(m.closed_loop.as_ref()),
+            ds(m.closed_loop.as_ref())
         );
     }
-    let _ = write!(
-        o,
-        "{:<30} {:>9} {:>6.1} {:>6.1}",
-        "expert", "", r.expert.route_completion_pct, r.expert.driving_score_pct
-    );
+    if let Some(e) = &r.expert {
+        let _ = write!(
+            o,
+            "{:<30} {:>9} {:>6} {:>6}",
+            "expert",
+            "",
+            rc(Some(e)),
+            ds(Some(e))
+        );
+    }
     o
 }
 

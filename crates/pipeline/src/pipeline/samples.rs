@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
-use dataset::{DrivingDataset as _, Instruction};
+use dataset::{DrivingDataset, Instruction};
 use dataset_mcap::{McapDataset, ReaderConfig, Reference};
 use driving_net::{ImageShape, Labels, SampleSource};
 use image::RgbImage;
@@ -20,11 +20,14 @@ use crate::fsio::{progress_bar, read_text, write_atomic};
 /// One frame's recorded values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FrameMeta {
+    /// Index of the frame in its scene (the odometry's and the labels' frame number).
+    pub index: usize,
     /// Frame time, ns.
     pub t_ns: i64,
     /// Instruction index (follow 0, left 1, right 2, straight 3).
     pub instruction: usize,
-    /// The expert's steering-wheel command (SIL's label), rad, positive = right.
+    /// SIL's label: the expert's steering-wheel command where the recording has one (our
+    /// simulated drives), else the measured angle (real recordings), rad, positive = right.
     pub expert_sw_rad: Option<f64>,
     /// The measured steering-wheel angle (after the actuator), rad.
     pub measured_sw_rad: Option<f64>,
@@ -39,8 +42,11 @@ pub struct FrameIndex {
     pub width: u32,
     /// Image height, px.
     pub height: u32,
-    /// One entry per frame, in recording order.
+    /// One entry per usable frame, in recording order.
     pub frames: Vec<FrameMeta>,
+    /// Frames left out, with the reason (no camera image, no instruction, unreadable).
+    #[serde(default)]
+    pub skipped: Vec<(usize, String)>,
 }
 
 /// What the frames stage reports.
@@ -52,6 +58,8 @@ pub struct FrameIndexSummary {
     pub width: u32,
     /// Image height, px.
     pub height: u32,
+    /// Frames left out (see `frames.json` for which and why).
+    pub skipped: usize,
 }
 
 impl FrameIndexSummary {
@@ -62,6 +70,7 @@ impl FrameIndexSummary {
             frames: index.frames.len(),
             width: index.width,
             height: index.height,
+            skipped: index.skipped.len(),
         }
     }
 }
@@ -89,6 +98,32 @@ impl FrameTable {
         &self.pixels[i * n..(i + 1) * n]
     }
 
+    /// Several tables of the same image size as one (frame indices keep their scenes').
+    ///
+    /// # Errors
+    /// When there is no table or the sizes differ.
+    pub fn concat(tables: &[Self]) -> anyhow::Result<Self> {
+        let first = tables.first().context("no frames")?;
+        let mut out = Self {
+            index: FrameIndex {
+                width: first.index.width,
+                height: first.index.height,
+                frames: Vec::new(),
+                skipped: Vec::new(),
+            },
+            pixels: Vec::new(),
+        };
+        for t in tables {
+            if (t.index.width, t.index.height) != (out.index.width, out.index.height) {
+                bail!("frames of different sizes");
+            }
+            out.index.frames.extend_from_slice(&t.index.frames);
+            out.index.skipped.extend_from_slice(&t.index.skipped);
+            out.pixels.extend_from_slice(&t.pixels);
+        }
+        Ok(out)
+    }
+
     /// Reads `images.u8` and `frames.json` from `dir`.
     ///
     /// # Errors
@@ -114,60 +149,81 @@ impl FrameTable {
     }
 }
 
-/// Extracts the camera frames of the one scene in `bag` into `dir`; `reference` is the stream
-/// that defines the frames (the LiDAR for training drives, so frame `i` is odometry pose `i`;
-/// the camera for camera-only drives). Returns the two files written.
+/// Opens one of our simulated bags with the stream that defines its frames: the LiDAR for
+/// training drives (so frame `i` is odometry pose `i`), the camera for camera-only drives.
 ///
 /// # Errors
-/// When the bag cannot be read, or a frame lacks its image or instruction (naming the frame).
-pub fn extract(bag: &Path, reference: Reference, dir: &Path) -> anyhow::Result<(FrameIndex, Vec<PathBuf>)> {
+/// When the bag cannot be read.
+pub fn open_bag(bag: &Path, reference: Reference) -> anyhow::Result<McapDataset> {
     let mut config = ReaderConfig::ssil();
     config.reference = reference;
     if reference != Reference::Lidar {
         config.topics.lidar = None;
     }
-    let ds = McapDataset::open(bag, config)?;
-    let n = ds.scenes().first().map_or(0, |s| s.frames);
-    let bar = progress_bar(n, "frames", format!("frames {}", bag.display()));
-    let (mut width, mut height) = (0, 0);
+    Ok(McapDataset::open(bag, config)?)
+}
+
+/// Extracts the camera frames of scene `scene` into `dir`, centre-cropped to the network's
+/// aspect and resized to `shape`; `expert(i)` gives frame `i`'s expert label where the
+/// recording has one (else the measured angle is SIL's label). A frame without a camera image
+/// or an instruction, or one that cannot be read, is left out and listed with its reason.
+/// Returns the index and the two files written.
+///
+/// # Errors
+/// When no frame is usable or a file cannot be written.
+pub fn extract(
+    ds: &dyn DrivingDataset,
+    scene: usize,
+    expert: &dyn Fn(usize) -> anyhow::Result<Option<f64>>,
+    shape: ImageShape,
+    dir: &Path,
+) -> anyhow::Result<(FrameIndex, Vec<PathBuf>)> {
+    let info = ds.scenes().get(scene).context("no such scene")?.clone();
+    let n = info.frames;
+    let bar = progress_bar(n, "frames", format!("frames {}", info.name));
     let mut pixels = Vec::new();
     let mut frames = Vec::with_capacity(n);
+    let mut skipped = Vec::new();
     for i in 0..n {
-        let frame = ds
-            .frame(0, i)
-            .map_err(|e| anyhow::anyhow!("{}: frame {i}: {e}", bag.display()))?;
-        let cam = frame
-            .camera
-            .as_ref()
-            .with_context(|| format!("{}: frame {i} has no camera image", bag.display()))?;
-        if i == 0 {
-            (width, height) = cam.image.dimensions();
-        } else if cam.image.dimensions() != (width, height) {
-            bail!(
-                "{}: frame {i} is {:?}, frame 0 was {width}×{height}",
-                bag.display(),
-                cam.image.dimensions()
-            );
-        }
-        pixels.extend_from_slice(cam.image.as_raw());
-        let instruction = frame
-            .instruction
-            .with_context(|| format!("{}: frame {i} has no instruction", bag.display()))?;
-        let expert = ds.expert_label(0, i)?;
+        bar.inc(1);
+        let frame = match ds.frame(scene, i) {
+            Ok(f) => f,
+            Err(e) => {
+                tracing::warn!(scene = %info.name, frame = i, "left out: {e}");
+                skipped.push((i, format!("unreadable: {e}")));
+                continue;
+            }
+        };
+        let (Some(cam), Some(instruction)) = (frame.camera.as_ref(), frame.instruction) else {
+            let why = if frame.camera.is_none() {
+                "no camera image"
+            } else {
+                "no instruction"
+            };
+            skipped.push((i, why.to_owned()));
+            continue;
+        };
+        let img = fit_to(cam.image.clone(), shape);
+        pixels.extend_from_slice(img.as_raw());
         frames.push(FrameMeta {
+            index: i,
             t_ns: frame.timestamp.0,
             instruction: instruction.index(),
-            expert_sw_rad: expert.map(|e| e.steering_wheel_angle_rad),
+            expert_sw_rad: expert(i)?.or(frame.steering_wheel_angle_rad),
             measured_sw_rad: frame.steering_wheel_angle_rad,
             speed_mps: frame.speed_mps,
         });
-        bar.inc(1);
     }
     bar.finish_and_clear();
+    if frames.is_empty() {
+        bail!("{}: no frame has a camera image and an instruction", info.name);
+    }
+    #[allow(clippy::cast_possible_truncation)]
     let index = FrameIndex {
-        width,
-        height,
+        width: shape.width as u32,
+        height: shape.height as u32,
         frames,
+        skipped,
     };
     let img = dir.join("images.u8");
     let meta = dir.join("frames.json");
@@ -186,15 +242,29 @@ pub fn normalise_into(rgb: &[u8], dst: &mut [f32]) {
     }
 }
 
-/// An image resized to the network's input when its size differs.
+/// An image at the network's input size: centre-cropped to its aspect ratio (the paper cuts
+/// the top and bottom of its camera frames likewise), then resized. Unchanged when the size
+/// already matches.
 #[must_use]
 pub fn fit_to(image: RgbImage, shape: ImageShape) -> RgbImage {
+    #[allow(clippy::cast_possible_truncation)]
     let (w, h) = (shape.width as u32, shape.height as u32);
     if image.dimensions() == (w, h) {
-        image
-    } else {
-        image::imageops::resize(&image, w, h, image::imageops::FilterType::Triangle)
+        return image;
     }
+    let (iw, ih) = image.dimensions();
+    // Largest window of the target aspect inside the image (integer maths: w/h vs iw/ih).
+    let (cw, ch) = if u64::from(iw) * u64::from(h) > u64::from(ih) * u64::from(w) {
+        #[allow(clippy::cast_possible_truncation)]
+        let cw = (u64::from(ih) * u64::from(w) / u64::from(h)) as u32;
+        (cw.max(1), ih)
+    } else {
+        #[allow(clippy::cast_possible_truncation)]
+        let ch = (u64::from(iw) * u64::from(h) / u64::from(w)) as u32;
+        (iw, ch.max(1))
+    };
+    let cropped = image::imageops::crop_imm(&image, (iw - cw) / 2, (ih - ch) / 2, cw, ch).to_image();
+    image::imageops::resize(&cropped, w, h, image::imageops::FilterType::Triangle)
 }
 
 /// Training or evaluation samples: pixels at the network's input size and their labels.
@@ -281,6 +351,32 @@ mod tests {
     use super::*;
 
     #[test]
+    fn wide_images_are_centre_cropped_to_the_network_aspect_before_resizing() {
+        // 16 × 8 image (2:1) for a 4:1 input of 8 × 2: rows 2..6 are kept. Mark the kept band
+        // white and the cut rows black: the result must be all white.
+        let img = RgbImage::from_fn(16, 8, |_, y| {
+            if (2..6).contains(&y) {
+                image::Rgb([255; 3])
+            } else {
+                image::Rgb([0; 3])
+            }
+        });
+        let out = fit_to(img, ImageShape::new(3, 2, 8));
+        assert_eq!(out.dimensions(), (8, 2));
+        assert!(out.pixels().all(|p| p.0 == [255; 3]), "{:?}", out.as_raw());
+        // A tall image keeps its middle columns.
+        let img = RgbImage::from_fn(8, 8, |x, _| {
+            if (2..6).contains(&x) {
+                image::Rgb([255; 3])
+            } else {
+                image::Rgb([0; 3])
+            }
+        });
+        let out = fit_to(img, ImageShape::new(3, 4, 2));
+        assert!(out.pixels().all(|p| p.0 == [255; 3]), "{:?}", out.as_raw());
+    }
+
+    #[test]
     fn normalisation_is_channel_major_and_spans_minus_one_to_one() {
         // Two pixels: (0, 255, 51) and (255, 0, 102).
         let rgb = [0u8, 255, 51, 255, 0, 102];
@@ -299,6 +395,7 @@ mod tests {
                 width: 8,
                 height: 4,
                 frames: vec![],
+                skipped: vec![],
             },
             pixels: vec![200u8; 8 * 4 * 3],
         };
