@@ -457,6 +457,17 @@ fn findings(r: &Report) -> Vec<String> {
             m.spec.network_name()
         ));
     }
+    for m in &r.models {
+        if m.open_loop.mse_rad2 >= m.open_loop.zero_baseline_mse_rad2 {
+            out.push(format!(
+                "`{}` does not beat always steering straight in open loop ({:.4} vs {:.4} rad²): it has not learnt to \
+                 generalise to the test town.",
+                m.spec.name(),
+                m.open_loop.mse_rad2,
+                m.open_loop.zero_baseline_mse_rad2
+            ));
+        }
+    }
     let mses: Vec<(usize, f64)> = r
         .config
         .labels
