@@ -52,7 +52,8 @@ pub struct OdometryConfig {
     /// Weight of point-to-point residuals on non-planar voxels in point-to-plane mode (0.3 in the default preset).
     pub point_weight: f64,
     /// Register against a coarse map (4 voxels wide) first while the motion is uncertain by more
-    /// than two voxels (KISS-ICP: no).
+    /// than two voxels, on sparse sweeps (over 0.15 s apart or steps over 1.5 voxels) and the
+    /// first sweeps (KISS-ICP: no).
     pub coarse_stage: bool,
     /// For the second sweep, which has no velocity estimate, try starting points every metre up
     /// to this far ahead (metres; 0 = off, KISS-ICP).

@@ -32,7 +32,7 @@ pub use adaptive_threshold::AdaptiveThreshold;
 pub use config::{DeskewMode, OdometryConfig, Residual};
 pub use odometry::{FrameResult, FrameWarning, Odometry, OdometryError};
 pub use registration::{Degeneracy, Registration};
-pub use voxel_map::VoxelMap;
+pub use voxel_map::{Candidates, VoxelMap};
 
 /// A 3-D point in metres, `f64`.
 pub type Point = nalgebra::Vector3<f64>;

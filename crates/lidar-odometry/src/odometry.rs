@@ -274,8 +274,16 @@ impl Odometry {
             // While the motion is uncertain by more than two voxels (the first sweeps, or
             // metre-scale steps between 2 Hz keyframes), a coarse map four voxels wide finds the
             // basin first; the fine registration then starts from there with a one-voxel kernel.
-            let coarse =
-                cfg.coarse_stage && 3.0 * sigma > 2.0 * cfg.voxel_size_m && !self.coarse_map.is_empty();
+            // At 10 Hz a constant-velocity prediction is off by centimetres even while the
+            // adaptive σ is still near its initial value, so the stage is skipped there: it is
+            // for sparse sweeps (more than 0.15 s apart, or steps over 1.5 voxels) and the
+            // first sweeps.
+            let step_m = self.last_delta.translation.vector.norm();
+            let sparse = interval_s.is_some_and(|dt| dt > 0.15) || step_m > 1.5 * cfg.voxel_size_m;
+            let coarse = cfg.coarse_stage
+                && (self.frames <= 2 || sparse)
+                && 3.0 * sigma > 2.0 * cfg.voxel_size_m
+                && !self.coarse_map.is_empty();
             let (start, start_kernel) = if coarse {
                 let coarse_reg = register(
                     &voxel_downsample(&map_points, 2.0 * cfg.voxel_size_m),

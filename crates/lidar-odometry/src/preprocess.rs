@@ -8,13 +8,21 @@ use crate::Point;
 #[must_use]
 #[inline]
 pub fn voxel_key(p: &Point, inv_voxel_size: f64) -> [i32; 3] {
-    // Saturating float→int casts: points are range-cropped, so the values are small.
-    #[allow(clippy::cast_possible_truncation)]
     [
-        (p.x * inv_voxel_size).floor() as i32,
-        (p.y * inv_voxel_size).floor() as i32,
-        (p.z * inv_voxel_size).floor() as i32,
+        floor_i32(p.x * inv_voxel_size),
+        floor_i32(p.y * inv_voxel_size),
+        floor_i32(p.z * inv_voxel_size),
     ]
+}
+
+/// `x.floor() as i32` without the libm call that `f64::floor` compiles to on baseline x86-64
+/// (no SSE4.1 `roundsd`): truncate, then step down for negative non-integers. Saturating like
+/// `as` for values outside `i32` (points are range-cropped, so those do not occur).
+#[inline]
+#[allow(clippy::cast_possible_truncation)]
+fn floor_i32(x: f64) -> i32 {
+    let t = x as i32;
+    if f64::from(t) > x { t - 1 } else { t }
 }
 
 /// Keeps the points with `min_range_m < |p| < max_range_m`, in order.
@@ -40,9 +48,10 @@ pub fn crop(points: &[Point], min_range_m: f64, max_range_m: f64) -> Vec<Point> 
 #[must_use]
 pub fn voxel_downsample(points: &[Point], voxel_size_m: f64) -> Vec<Point> {
     let inv = 1.0 / voxel_size_m;
-    let mut best: FxHashMap<[i32; 3], (usize, f64)> =
+    // Voxel → slot in `chosen` (first-seen order), so the result needs no second lookup.
+    let mut slot: FxHashMap<[i32; 3], usize> =
         FxHashMap::with_capacity_and_hasher(points.len() / 2, Default::default());
-    let mut order = Vec::with_capacity(points.len() / 2);
+    let mut chosen: Vec<(usize, f64)> = Vec::with_capacity(points.len() / 2);
     for (i, p) in points.iter().enumerate() {
         let key = voxel_key(p, inv);
         let centre = Point::new(
@@ -51,24 +60,50 @@ pub fn voxel_downsample(points: &[Point], voxel_size_m: f64) -> Vec<Point> {
             (f64::from(key[2]) + 0.5) * voxel_size_m,
         );
         let d = (p - centre).norm_squared();
-        match best.entry(key) {
+        match slot.entry(key) {
             std::collections::hash_map::Entry::Vacant(e) => {
-                e.insert((i, d));
-                order.push(key);
+                e.insert(chosen.len());
+                chosen.push((i, d));
             }
-            std::collections::hash_map::Entry::Occupied(mut e) => {
-                if d < e.get().1 {
-                    e.insert((i, d));
+            std::collections::hash_map::Entry::Occupied(e) => {
+                let c = &mut chosen[*e.get()];
+                if d < c.1 {
+                    *c = (i, d);
                 }
             }
         }
     }
-    order.iter().map(|k| points[best[k].0]).collect()
+    chosen.iter().map(|&(i, _)| points[i]).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_floor_matches_f64_floor() {
+        for x in [
+            -2.5_f64,
+            -2.0,
+            -1.0000001,
+            -1.0,
+            -0.5,
+            -1e-12,
+            -0.0,
+            0.0,
+            1e-12,
+            0.5,
+            0.999_999_9,
+            1.0,
+            2.5,
+            1e6 + 0.5,
+            -1e6 - 0.5,
+        ] {
+            #[allow(clippy::cast_possible_truncation)]
+            let want = x.floor() as i32;
+            assert_eq!(floor_i32(x), want, "{x}");
+        }
+    }
 
     #[test]
     fn downsample_keeps_the_point_nearest_the_centre() {

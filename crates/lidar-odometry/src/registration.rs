@@ -5,6 +5,7 @@ use rayon::prelude::*;
 use spatial::Pose;
 
 use crate::config::Residual;
+use crate::voxel_map::Candidates;
 use crate::{Point, VoxelMap};
 
 /// How well the scene constrains the motion, from the point-to-plane normal matrix
@@ -132,13 +133,16 @@ pub fn register(source: &[Point], map: &VoxelMap, guess: &Pose, params: &Registr
     let mut icp = Pose::identity();
     let mut kernel = params.kernel_scale;
     let mut stage_iterations = 0;
+    // Per source point, the map voxels around it, kept across iterations.
+    let mut caches: Vec<Option<Candidates<'_>>> = vec![None; moved.len()];
     for it in 0..params.max_iterations {
         let sys = moved
             .par_chunks(1024)
-            .map(|chunk| {
+            .zip(caches.par_chunks_mut(1024))
+            .map(|(chunk, cache)| {
                 let mut acc = Normal::zero();
-                for s in chunk {
-                    let Some(nb) = map.nearest(s, params.max_correspondence_m) else {
+                for (s, c) in chunk.iter().zip(cache.iter_mut()) {
+                    let Some(nb) = map.nearest_cached(s, params.max_correspondence_m, c) else {
                         continue;
                     };
                     let r3 = s - nb.point;
@@ -203,9 +207,15 @@ pub fn register(source: &[Point], map: &VoxelMap, guess: &Pose, params: &Registr
         icp = step * icp;
         stage_iterations += 1;
         let annealing = kernel > params.kernel_floor;
-        // A wide-kernel stage only has to find the basin: it may end after a few dozen
-        // iterations of slow creep along a weak direction.
-        if dx.norm() < params.convergence || (annealing && stage_iterations >= MAX_STAGE_ITERATIONS) {
+        // A wide-kernel stage only has to find the basin: it ends at a 10× looser step, or after
+        // a few dozen iterations of slow creep along a weak direction; the last stage converges
+        // to `params.convergence`.
+        let tolerance = if annealing {
+            10.0 * params.convergence
+        } else {
+            params.convergence
+        };
+        if dx.norm() < tolerance || (annealing && stage_iterations >= MAX_STAGE_ITERATIONS) {
             if annealing {
                 kernel = (0.5 * kernel).max(params.kernel_floor);
                 stage_iterations = 0;

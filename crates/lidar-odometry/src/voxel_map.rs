@@ -39,8 +39,8 @@ pub struct VoxelMap {
     normals: bool,
 }
 
-/// Largest neighbourhood searched, in voxels each way: 7³ voxels, used only while the
-/// correspondence radius is large (the first sweeps, or 2 Hz data with metre-scale steps).
+/// Largest neighbourhood searched, in voxels each way (1: the 27 voxels around the query, as
+/// KISS-ICP; larger radii are handled by the coarse-map stage, not a wider search here).
 const MAX_RING: i32 = 1;
 
 /// Neighbour offsets within `ring` voxels, nearest first (own voxel first).
@@ -169,15 +169,39 @@ impl VoxelMap {
         plane_normal(&pts, self.voxel_size_m)
     }
 
-    /// The nearest stored point within `max_distance_m` of `query`. The search covers the 27
-    /// voxels around the query (as KISS-ICP) and grows to at most 7³ voxels when the radius
-    /// exceeds one voxel; whole voxels farther than the best candidate are skipped.
+    /// The nearest stored point within `max_distance_m` of `query`. The search covers the
+    /// voxels around the query ([`MAX_RING`]; 27, as KISS-ICP), nearest voxel first; whole
+    /// voxels farther than the best candidate are skipped.
     #[must_use]
     pub fn nearest(&self, query: &Point, max_distance_m: f64) -> Option<Neighbour> {
+        let mut cache = None;
+        self.nearest_cached(query, max_distance_m, &mut cache)
+    }
+
+    /// [`Self::nearest`], remembering in `cache` the occupied voxels around the query's voxel:
+    /// while a query stays in the same voxel (the iterations of one registration move a point
+    /// by centimetres) the hash lookups are not repeated. The map must not change while a cache
+    /// is in use (the borrow enforces it).
+    pub fn nearest_cached<'m>(
+        &'m self,
+        query: &Point,
+        max_distance_m: f64,
+        cache: &mut Option<Candidates<'m>>,
+    ) -> Option<Neighbour> {
         let key = voxel_key(query, self.inv_voxel_size);
+        if cache.as_ref().is_none_or(|c| c.key != key) {
+            let voxels = self.offsets[(MAX_RING - 1) as usize]
+                .iter()
+                .filter_map(|off| {
+                    self.voxels
+                        .get(&[key[0] + off[0], key[1] + off[1], key[2] + off[2]])
+                        .map(|v| (*off, v))
+                })
+                .collect();
+            *cache = Some(Candidates { key, voxels });
+        }
+        let candidates = cache.as_ref()?;
         let v = self.voxel_size_m;
-        #[allow(clippy::cast_possible_truncation)] // clamped to 1..=MAX_RING
-        let ring = ((max_distance_m * self.inv_voxel_size).ceil() as i32).clamp(1, MAX_RING);
         // Position of the query inside its voxel, for pruning whole neighbour voxels.
         let local = [
             query.x - f64::from(key[0]) * v,
@@ -186,7 +210,7 @@ impl VoxelMap {
         ];
         let mut best_sq = max_distance_m * max_distance_m;
         let mut best: Option<(&Voxel, usize)> = None;
-        for off in &self.offsets[(ring - 1) as usize] {
+        for (off, voxel) in &candidates.voxels {
             // Squared distance from the query to the neighbour voxel's box.
             let mut gap_sq = 0.0;
             for a in 0..3 {
@@ -200,12 +224,6 @@ impl VoxelMap {
             if gap_sq >= best_sq {
                 continue;
             }
-            let Some(voxel) = self
-                .voxels
-                .get(&[key[0] + off[0], key[1] + off[1], key[2] + off[2]])
-            else {
-                continue;
-            };
             for (i, p) in voxel.points.iter().enumerate() {
                 let d = (p - query).norm_squared();
                 if d < best_sq {
@@ -219,6 +237,13 @@ impl VoxelMap {
             normal: voxel.normal,
         })
     }
+}
+
+/// The occupied voxels around one voxel, nearest first (see [`VoxelMap::nearest_cached`]).
+#[derive(Debug, Clone)]
+pub struct Candidates<'m> {
+    key: [i32; 3],
+    voxels: Vec<([i32; 3], &'m Voxel)>,
 }
 
 /// The unit normal of a neighbourhood's points when they are planar: at least 6 points, the smallest

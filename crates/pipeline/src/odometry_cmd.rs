@@ -98,6 +98,8 @@ pub struct ConfigFile {
     max_iterations: Option<usize>,
     loam_beams: Option<u16>,
     convergence: Option<f64>,
+    coarse_stage: Option<bool>,
+    forward_search_m: Option<f64>,
     /// `"off"` or `"auto"`.
     deskew: Option<String>,
     sweep_period_s: Option<f64>,
@@ -147,7 +149,9 @@ pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Resu
         map_downsample_factor,
         source_downsample_factor,
         kernel_floor_m,
-        point_weight
+        point_weight,
+        coarse_stage,
+        forward_search_m
     );
     let period = parsed.sweep_period_s.unwrap_or(0.1);
     match parsed.deskew.as_deref() {
