@@ -180,7 +180,9 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
 
     let mut table = format!(
         "LiDAR odometry on {} ({} reps, 2 threads each; deskew off on both sides: KITTI scans are motion-compensated)\n\
-         accuracy against ground truth in the velodyne frame (Tr), from frame {from} on\n\n\
+         accuracy against ground truth in the velodyne frame (Tr), from frame {from} on\n\
+         the 0.205° vertical correction is both sides' KITTI default (KISS-ICP's KITTI loader applies it; so does \
+         `ssil odometry --dataset kitti`); raw scans shown for reference\n\n\
          | scans | side | median ms/scan | ours/KISS | RPE t (m/step) | RPE rot (deg/step) | RPE yaw (deg/step) | drift (%) |\n\
          |---|---|---|---|---|---|---|---|\n",
         data.display(),

@@ -107,6 +107,10 @@ impl Normal {
     }
 }
 
+/// Source points per parallel task: small enough that a few thousand points split evenly over
+/// the threads (1024 left one of two threads with 40 % more work on a 3 500-point sweep).
+const CHUNK: usize = 256;
+
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
@@ -137,8 +141,8 @@ pub fn register(source: &[Point], map: &VoxelMap, guess: &Pose, params: &Registr
     let mut caches: Vec<Option<Candidates<'_>>> = vec![None; moved.len()];
     for it in 0..params.max_iterations {
         let sys = moved
-            .par_chunks(1024)
-            .zip(caches.par_chunks_mut(1024))
+            .par_chunks(CHUNK)
+            .zip(caches.par_chunks_mut(CHUNK))
             .map(|(chunk, cache)| {
                 let mut acc = Normal::zero();
                 for (s, c) in chunk.iter().zip(cache.iter_mut()) {
