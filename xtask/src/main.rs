@@ -9,6 +9,7 @@ use std::process::Command;
 use anyhow::{Context as _, bail};
 
 mod bench;
+mod fuzz;
 
 const USAGE: &str = "\
 usage: cargo xtask <task>
@@ -27,6 +28,10 @@ tasks:
                         target/, about 5 GB), 2 threads each: medians and ratios
   interop               check with the Python `mcap` + `mcap-ros2-support` readers (venv under
                         target/) that bags written by dataset-mcap decode there
+  fuzz [--seconds N] [--target NAME]
+                        every parser's cargo-fuzz target (fuzz/) for N s each (default 60);
+                        needs nightly, installs cargo-fuzz; failing inputs are kept in
+                        fuzz/regressions/ and replayed by `cargo test`
   ci                    run what CI runs (.ci/run)
 ";
 
@@ -38,6 +43,7 @@ fn main() -> anyhow::Result<()> {
         Some("realdata") => realdata(&root, args.get(1).map(PathBuf::from)),
         Some("interop") => interop(&root),
         Some("bench") => bench::run_bench(&root, &args[1..]),
+        Some("fuzz") => fuzz::run(&root, &args[1..]),
         Some("ci") => run(Command::new("bash").arg(root.join(".ci/run")).current_dir(&root)),
         Some("-h" | "--help") | None => {
             #[allow(clippy::print_stdout)]
