@@ -5,6 +5,7 @@
 //! This crate is the only place that prints, installs a tracing subscriber or uses `anyhow`.
 
 mod compare_cmd;
+mod drive_cmd;
 mod fsio;
 mod inspect_cmd;
 mod label_cmd;
@@ -30,6 +31,8 @@ struct Cli {
 enum Command {
     /// Pseudo labels against a dataset's measured steering, and the fitted steering ratio.
     CompareSteering(compare_cmd::CompareArgs),
+    /// A trained network (or the expert) drives a town's evaluation routes: RC, DS, infractions.
+    Drive(drive_cmd::DriveArgs),
     /// What a reader makes of one file (LiDAR scan or image), as JSON.
     Inspect(inspect_cmd::InspectArgs),
     /// Pseudo steering labels (h2) from a pose file.
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::CompareSteering(args) => compare_cmd::run(&args),
+        Command::Drive(args) => drive_cmd::run(&args),
         Command::Inspect(args) => inspect_cmd::run(&args),
         Command::Label(args) => label_cmd::run(&args),
         Command::Odometry(args) => odometry_cmd::run(&args),

@@ -328,6 +328,33 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     // One closed-loop drive recorded as MCAP for Foxglove.
     assert!(out.join("closed-loop/pilotnet-caca-ssil-k1/drive.mcap").is_file());
 
+    // A trained model drives on its own through `ssil drive` (its policy.json gives the scale).
+    let drive = dir.0.join("drive");
+    let model = out.join("train/pilotnet-caca-sil/model.safetensors");
+    let o = ssil(&[
+        "drive",
+        "--model",
+        s(&model),
+        "--routes",
+        "1",
+        "--max-seconds",
+        "2",
+        "--record",
+        "--out",
+        s(&drive),
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(drive.join("scores.json")).unwrap()).unwrap();
+    assert_eq!(scores["routes"].as_array().map(Vec::len), Some(1));
+    assert!(scores["driving_score_pct"].as_f64().unwrap() >= 0.0);
+    assert!(drive.join("drive.mcap").is_file());
+    let lone = dir.0.join("lone.safetensors");
+    std::fs::copy(&model, &lone).unwrap();
+    let o = ssil(&["drive", "--model", s(&lone), "--out", s(&drive)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("--target-scale"), "{}", err(&o));
+
     // A bad override names the file and the key.
     let bad = dir.file("bad.toml", "[train]\nepoch = 3\n");
     let o = ssil(&[

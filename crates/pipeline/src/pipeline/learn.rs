@@ -237,6 +237,15 @@ pub fn train(
         &history_file,
         serde_json::to_string_pretty(&report.history)?.as_bytes(),
     )?;
+    let policy_file = ctx.dir.join("policy.json");
+    write_atomic(
+        &policy_file,
+        serde_json::to_string_pretty(&PolicyInfo {
+            target_scale_rad: scale,
+            ..PolicyInfo::default()
+        })?
+        .as_bytes(),
+    )?;
     step_ms.sort_by(f64::total_cmp);
     Ok((
         TrainSummary {
@@ -251,7 +260,7 @@ pub fn train(
             resumed_from_step,
             median_step_ms: step_ms.get(step_ms.len() / 2).copied().unwrap_or(0.0),
         },
-        vec![model_file, history_file],
+        vec![model_file, history_file, policy_file],
     ))
 }
 
@@ -266,6 +275,30 @@ pub struct OpenLoopSummary {
     pub per_instruction: Vec<(String, usize, f64)>,
     /// MSE of always predicting 0 (the trivial baseline), rad².
     pub zero_baseline_mse_rad2: f64,
+}
+
+/// `policy.json` beside a trained `model.safetensors`: how to turn camera frames into its
+/// input and its output into steering (`ssil drive` reads it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyInfo {
+    /// The network's output × this = steering-wheel angle, rad (positive = right).
+    pub target_scale_rad: f64,
+    /// How pixels become inputs.
+    pub input: String,
+    /// Instruction indices.
+    pub instructions: Vec<String>,
+}
+
+impl Default for PolicyInfo {
+    fn default() -> Self {
+        Self {
+            target_scale_rad: 1.0,
+            input: "RGB centre-cropped to the input aspect, resized, channel-major, value / 127.5 - 1".into(),
+            instructions: ["follow", "left", "right", "straight"]
+                .map(str::to_owned)
+                .to_vec(),
+        }
+    }
 }
 
 /// A trained model and the scale of its output.

@@ -23,9 +23,9 @@
 //! of gigabytes of sensor files; every later key is content-based.
 
 pub mod config;
-mod drive;
+pub mod drive;
 mod labels;
-mod learn;
+pub mod learn;
 mod plots;
 mod report;
 mod samples;

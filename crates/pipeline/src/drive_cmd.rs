@@ -1,0 +1,110 @@
+//! `ssil drive`: a trained network steers through a town's evaluation routes (closed loop; the
+//! simulator controls the speed), scored with the CARLA leaderboard's RC, infraction penalty
+//! and DS; optionally the first drive recorded as MCAP.
+
+use std::path::PathBuf;
+
+use anyhow::{Context as _, bail};
+use clap::Args;
+use driving_sim::World;
+
+use crate::fsio::{read_text, write_atomic};
+use crate::pipeline::config::ClosedLoopSettings;
+use crate::pipeline::drive;
+use crate::pipeline::learn::{Policy, PolicyInfo};
+use crate::simulate_cmd::{sim_vehicle, town_spec};
+
+/// Arguments of `ssil drive`.
+#[derive(Debug, Args)]
+pub struct DriveArgs {
+    /// A `model.safetensors` written by the pipeline (its `policy.json` beside it gives the
+    /// output scale), or `expert` to score the expert driver.
+    #[arg(long)]
+    pub model: String,
+    /// Output × this = steering-wheel angle in rad, for a model without `policy.json`.
+    #[arg(long)]
+    pub target_scale: Option<f64>,
+    /// Town: a built-in name (town10 is the held-out test town) or a TOML spec file.
+    #[arg(long, default_value = "town10")]
+    pub town: String,
+    /// Episode seed (traffic, weather, noise).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// How many of the town's evaluation routes to drive.
+    #[arg(long, default_value_t = 3)]
+    pub routes: usize,
+    /// Longest drive per route, seconds.
+    #[arg(long, default_value_t = 120.0)]
+    pub max_seconds: f64,
+    /// The ego vehicle preset.
+    #[arg(long, default_value = "q7")]
+    pub vehicle: String,
+    /// Also record the first drive as `drive.mcap`.
+    #[arg(long)]
+    pub record: bool,
+    /// Output folder for `scores.json`, `traces.json` (and `drive.mcap`).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs `ssil drive`.
+pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
+    if !(args.max_seconds > 0.0 && args.max_seconds.is_finite()) {
+        bail!("--max-seconds must be positive");
+    }
+    let policy = if args.model == "expert" {
+        None
+    } else {
+        let path = PathBuf::from(&args.model);
+        let info = path.with_file_name("policy.json");
+        let scale = match (args.target_scale, info.is_file()) {
+            (Some(s), _) => s,
+            (None, true) => {
+                let p: PolicyInfo = serde_json::from_str(&read_text(&info)?)
+                    .with_context(|| format!("{}: malformed", info.display()))?;
+                p.target_scale_rad
+            }
+            (None, false) => bail!(
+                "{}: no policy.json beside the model; give --target-scale (the training targets' scale, rad)",
+                path.display()
+            ),
+        };
+        Some(Policy::load(&path, scale)?)
+    };
+    let world = World::new(&town_spec(&args.town)?, args.seed)?;
+    let vehicle = sim_vehicle(&args.vehicle)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let settings = ClosedLoopSettings {
+        routes: args.routes,
+        max_seconds_per_route: args.max_seconds,
+    };
+    let (summary, _) = drive::run(
+        &world,
+        &vehicle,
+        policy.as_ref(),
+        &settings,
+        args.record,
+        &args.model,
+        &args.out,
+    )?;
+    write_atomic(
+        &args.out.join("scores.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    #[allow(clippy::print_stdout)] // the command's result
+    {
+        println!("route  length m   RC %   penalty   DS %   status");
+        for (i, r) in summary.routes.iter().enumerate() {
+            println!(
+                "{i:>5} {:>9.0} {:>6.1} {:>9.3} {:>6.1}   {}",
+                r.route_length_m, r.route_completion_pct, r.infraction_penalty, r.driving_score_pct, r.status
+            );
+        }
+        println!(
+            "mean            {:>6.1} {:>9.3} {:>6.1}",
+            summary.route_completion_pct, summary.infraction_score, summary.driving_score_pct
+        );
+        println!("wrote {}", args.out.join("scores.json").display());
+    }
+    Ok(())
+}
