@@ -170,7 +170,7 @@ impl VoxelMap {
     }
 
     /// The nearest stored point within `max_distance_m` of `query`. The search covers the
-    /// voxels around the query ([`MAX_RING`]; 27, as KISS-ICP), nearest voxel first; whole
+    /// voxels around the query (27, as KISS-ICP), nearest voxel first; whole
     /// voxels farther than the best candidate are skipped.
     #[must_use]
     pub fn nearest(&self, query: &Point, max_distance_m: f64) -> Option<Neighbour> {
