@@ -18,8 +18,12 @@ use super::samples::{ByteSamples, FrameTable, instruction_name};
 use super::stage::StageCtx;
 use crate::fsio::{progress_bar, write_atomic};
 
-/// Set by Ctrl-C: long stages stop at the next step and keep what they can resume from.
+/// Set by Ctrl-C while a training runs: it stops at the next step and keeps its checkpoint.
 pub static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether a training is running (Ctrl-C then stops it gracefully; elsewhere it exits at once:
+/// every output is written atomically and a stage without `stage.json` is never taken for done).
+pub static TRAINING: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// Training steps left before the run stops as if interrupted (`u64::MAX`: never); for showing
 /// and testing resume.
@@ -215,7 +219,10 @@ pub fn train(
         }
     };
     let val = (!val_set.is_empty()).then_some(&val_set as &dyn driving_net::SampleSource);
-    let report = trainer.fit(&train_set, val, &mut on_event)?;
+    TRAINING.store(true, Ordering::Relaxed);
+    let report = trainer.fit(&train_set, val, &mut on_event);
+    TRAINING.store(false, Ordering::Relaxed);
+    let report = report?;
     bar.finish_and_clear();
     if !report.completed {
         bail!(

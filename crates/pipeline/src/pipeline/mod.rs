@@ -140,9 +140,19 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
     if let Some(n) = args.interrupt_after_steps {
         STEPS_BEFORE_INTERRUPT.store(n, Ordering::Relaxed);
     }
-    // Ctrl-C: stop at the next training step or frame, keeping the checkpoint. A second
-    // handler cannot be installed (tests call `run` more than once): ignore that.
-    let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::Relaxed));
+    // Ctrl-C during a training: stop at the next step with the checkpoint written (a second
+    // Ctrl-C exits at once); anywhere else: exit at once (outputs are atomic, and a stage
+    // without its `stage.json` is redone). A second handler cannot be installed: ignore that.
+    let _ = ctrlc::set_handler(|| {
+        if learn::TRAINING.load(Ordering::Relaxed) && !INTERRUPTED.swap(true, Ordering::Relaxed) {
+            #[allow(clippy::print_stderr)]
+            {
+                eprintln!("\ninterrupt: stopping training at the next step (Ctrl-C again to quit now)");
+            }
+        } else {
+            std::process::exit(130);
+        }
+    });
     let started = Instant::now();
 
     let data = match (args.dataset, &args.root) {
