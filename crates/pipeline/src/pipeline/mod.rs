@@ -386,30 +386,12 @@ fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
             labels::run(&ds, 0, &cfg.labels.odometry, &cfg.labels.k, &vehicle, &ctx.dir)
         })?;
         say_labels(&name, &labels);
-        let frames = frames_stage(out, &drive, &(hash, "lidar"), |dir| {
-            let ds = samples::open_bag(bag, Reference::Lidar)?;
-            samples::extract(
-                &ds,
-                0,
-                &|i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad)),
-                INPUT,
-                dir,
-            )
-        })?;
+        let frames = bag_frames_stage(out, &drive, bag, hash, Reference::Lidar)?;
         train.push((drive, labels, frames));
     }
     let test_drive = stem(&test_bag.to_string_lossy());
     let test_hash = test.hashes()[0].clone();
-    let test_frames = frames_stage(out, &test_drive, &(&test_hash, "camera"), |dir| {
-        let ds = samples::open_bag(&test_bag, Reference::Camera)?;
-        samples::extract(
-            &ds,
-            0,
-            &|i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad)),
-            INPUT,
-            dir,
-        )
-    })?;
+    let test_frames = bag_frames_stage(out, &test_drive, &test_bag, &test_hash, Reference::Camera)?;
     let world = World::new(&town_spec(&s.test_town)?, cfg.seed)?;
     Ok(Prepared {
         train,
@@ -582,6 +564,27 @@ fn stem(s: &str) -> String {
         .map_or_else(|| s.to_owned(), |x| x.to_string_lossy().into_owned())
 }
 
+/// The frames stage of one of our simulated bags (content hash `hash`), SIL labels from its
+/// expert channel; `reference` as in [`samples::open_bag`].
+fn bag_frames_stage(
+    out: &Path,
+    scene: &str,
+    bag: &Path,
+    hash: &str,
+    reference: Reference,
+) -> anyhow::Result<Done<FrameIndexSummary>> {
+    frames_stage(
+        out,
+        scene,
+        &(hash, format!("{reference:?}").to_lowercase()),
+        |dir| {
+            let ds = samples::open_bag(bag, reference)?;
+            let expert = |i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad));
+            samples::extract(&ds, 0, &expert, INPUT, dir)
+        },
+    )
+}
+
 fn frames_stage(
     out: &Path,
     scene: &str,
@@ -699,16 +702,7 @@ fn feature_learning(
         &format!("{} frames with vehicle {}", sim.summary[0].frames, f.vehicle),
     );
     let scene = format!("{}-{}", stem(&bag.to_string_lossy()), f.vehicle);
-    let frames = frames_stage(out, &scene, &(&sim.hashes()[0], "camera"), |dir| {
-        let ds = samples::open_bag(&bag, Reference::Camera)?;
-        samples::extract(
-            &ds,
-            0,
-            &|i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad)),
-            INPUT,
-            dir,
-        )
-    })?;
+    let frames = bag_frames_stage(out, &scene, &bag, &sim.hashes()[0], Reference::Camera)?;
     let small = [TrainingDrive {
         frames: FrameTable::load(&frames.dir)?,
         targets: labels::Targets::default(),
