@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::fsio::{progress_bar, read_text, write_atomic};
 
-/// Arguments of `ssil simulate`.
-#[derive(Debug, Args)]
+/// Arguments of `ssil simulate` (serialisable: the pipeline keys its simulate stages by them).
+#[derive(Debug, Clone, Args, Serialize)]
 pub struct SimulateArgs {
     /// Town: a built-in name (town01…town05 for training, town10 held out) or a TOML spec file.
     #[arg(long, default_value = "town01")]

@@ -62,11 +62,11 @@ pub struct TrainSummary {
     pub median_step_ms: f64,
 }
 
-/// The target of the `i`-th extracted frame.
-fn target_of(spec: &ModelSpec, drive: &TrainingDrive, i: usize) -> anyhow::Result<Option<f64>> {
-    let meta = &drive.frames.index.frames[i];
+/// The target of every extracted frame of `drive` (`None`: no usable label).
+fn targets_of(spec: &ModelSpec, drive: &TrainingDrive) -> anyhow::Result<Vec<Option<f64>>> {
+    let frames = &drive.frames.index.frames;
     Ok(match spec.supervision {
-        Supervision::Sil => meta.expert_sw_rad,
+        Supervision::Sil => frames.iter().map(|f| f.expert_sw_rad).collect(),
         Supervision::Ssil => {
             let name = match spec.predictor {
                 Predictor::Ackermann => format!("ackermann_k{}", spec.k),
@@ -77,7 +77,10 @@ fn target_of(spec: &ModelSpec, drive: &TrainingDrive, i: usize) -> anyhow::Resul
                 .steering_wheel_rad
                 .get(&name)
                 .with_context(|| format!("no {name} labels: add {} to labels.k", spec.k))?;
-            labels.get(meta.index).copied().flatten()
+            frames
+                .iter()
+                .map(|f| labels.get(f.index).copied().flatten())
+                .collect()
         }
     })
 }
@@ -117,8 +120,8 @@ pub fn train(
             clippy::cast_precision_loss
         )]
         let val_from = n - ((n as f64 * settings.validation_fraction).round() as usize).min(n);
-        for i in 0..n {
-            let Some(target) = target_of(spec, d, i)? else {
+        for (i, target) in targets_of(spec, d)?.into_iter().enumerate() {
+            let Some(target) = target else {
                 skipped += 1;
                 continue;
             };

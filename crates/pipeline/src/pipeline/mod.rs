@@ -112,17 +112,6 @@ fn say<T>(stage: &str, done: &Done<T>, line: &str) {
     }
 }
 
-#[derive(Serialize)]
-struct SimKey<'a> {
-    town: &'a str,
-    seed: u64,
-    routes: u64,
-    seconds: f64,
-    lidar_beams: u32,
-    lidar_columns: usize,
-    version: &'a str,
-}
-
 const VERSION: &str = env!("CARGO_PKG_VERSION");
 
 /// Runs the pipeline.
@@ -316,55 +305,32 @@ fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
     let s = &cfg.simulate;
     // The simulated vehicle; its labels use the same parameters.
     let vehicle = VehicleParams::audi_q7_etron();
-    let sim_stage =
-        |town: &str, routes: u64, seconds: f64, beams: u32| -> anyhow::Result<Done<Vec<RunSummary>>> {
-            let key_cfg = SimKey {
-                town,
-                seed: cfg.seed,
-                routes,
-                seconds,
-                lidar_beams: beams,
-                lidar_columns: s.lidar_columns,
-                version: VERSION,
-            };
-            let name = format!("simulate/{}", stem(town));
-            let key = stage::key(&name, &key_cfg, &[])?;
-            let done = stage::run(&name, &out.join(&name), &key, |ctx| {
-                let runs = simulate(&SimulateArgs {
-                    town: town.to_owned(),
-                    seed: cfg.seed,
-                    routes,
-                    minutes: seconds / 60.0,
-                    lidar_beams: beams,
-                    lidar_columns: s.lidar_columns,
-                    vehicle: "q7".into(),
-                    out: ctx.dir.clone(),
-                })?;
-                let files = runs.iter().map(|r| r.bag.clone()).collect();
-                Ok((runs, files))
-            })?;
-            let frames: usize = done.summary.iter().map(|r| r.frames).sum();
-            #[allow(clippy::cast_precision_loss)]
-            let rc = done.summary.iter().map(|r| r.route_completion_pct).sum::<f64>()
-                / done.summary.len().max(1) as f64;
-            say(
-                &name,
-                &done,
-                &format!(
-                    "{} drive(s), {frames} frames, expert RC {rc:.1} %",
-                    done.summary.len()
-                ),
-            );
-            Ok(done)
-        };
+    let sim = |town: &str, routes: u64, seconds: f64, lidar_beams: u32| SimulateArgs {
+        town: town.to_owned(),
+        seed: cfg.seed,
+        routes,
+        minutes: seconds / 60.0,
+        lidar_beams,
+        lidar_columns: s.lidar_columns,
+        vehicle: "q7".into(),
+        out: PathBuf::new(),
+    };
     let mut bags = Vec::new();
     for town in &s.train_towns {
-        let d = sim_stage(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams)?;
+        let d = sim_stage(
+            out,
+            &format!("simulate/{}", stem(town)),
+            &sim(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams),
+        )?;
         for (r, hash) in d.summary.iter().zip(d.hashes()) {
             bags.push((r.bag.clone(), hash));
         }
     }
-    let test = sim_stage(&s.test_town, 1, s.test_seconds, 0)?;
+    let test = sim_stage(
+        out,
+        &format!("simulate/{}", stem(&s.test_town)),
+        &sim(&s.test_town, 1, s.test_seconds, 0),
+    )?;
     let test_bag = test
         .summary
         .first()
@@ -409,6 +375,34 @@ fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
             s.test_town
         ),
     })
+}
+
+/// A simulate stage: `args` (its `out` ignored) drive the expert and record MCAP into the
+/// stage directory; the stage is keyed by the arguments.
+fn sim_stage(out: &Path, name: &str, args: &SimulateArgs) -> anyhow::Result<Done<Vec<RunSummary>>> {
+    let key = stage::key(name, &(args, VERSION), &[])?;
+    let done = stage::run(name, &out.join(name), &key, |ctx| {
+        let runs = simulate(&SimulateArgs {
+            out: ctx.dir.clone(),
+            ..args.clone()
+        })?;
+        let files = runs.iter().map(|r| r.bag.clone()).collect();
+        Ok((runs, files))
+    })?;
+    let frames: usize = done.summary.iter().map(|r| r.frames).sum();
+    #[allow(clippy::cast_precision_loss)]
+    let rc =
+        done.summary.iter().map(|r| r.route_completion_pct).sum::<f64>() / done.summary.len().max(1) as f64;
+    say(
+        name,
+        &done,
+        &format!(
+            "{} drive(s), {frames} frames, vehicle {}, expert RC {rc:.1} %",
+            done.summary.len(),
+            args.vehicle
+        ),
+    );
+    Ok(done)
 }
 
 /// The paper's test split of a dataset, as shipped in `datasets/`.
@@ -673,11 +667,10 @@ fn feature_learning(
         .with_context(|| format!("feature_learning: {} was not trained", ssil.name()))?;
     // A different episode seed: not a replay of a training drive.
     let seed = cfg.seed + 1000;
-    let name = format!("simulate/{}-{}", stem(&f.town), f.vehicle);
-    let key_cfg = (&f.town, seed, f.seconds, &f.vehicle, VERSION);
-    let key = stage::key(&name, &key_cfg, &[])?;
-    let sim = stage::run(&name, &out.join(&name), &key, |ctx| {
-        let runs = simulate(&SimulateArgs {
+    let sim = sim_stage(
+        out,
+        &format!("simulate/{}-{}", stem(&f.town), f.vehicle),
+        &SimulateArgs {
             town: f.town.clone(),
             seed,
             routes: 1,
@@ -685,22 +678,15 @@ fn feature_learning(
             lidar_beams: 0,
             lidar_columns: cfg.simulate.lidar_columns,
             vehicle: f.vehicle.clone(),
-            out: ctx.dir.clone(),
-        })?;
-        let files = runs.iter().map(|r| r.bag.clone()).collect();
-        Ok((runs, files))
-    })?;
+            out: PathBuf::new(),
+        },
+    )?;
     let bag = sim
         .summary
         .first()
         .context("no small labelled drive")?
         .bag
         .clone();
-    say(
-        &name,
-        &sim,
-        &format!("{} frames with vehicle {}", sim.summary[0].frames, f.vehicle),
-    );
     let scene = format!("{}-{}", stem(&bag.to_string_lossy()), f.vehicle);
     let frames = bag_frames_stage(out, &scene, &bag, &sim.hashes()[0], Reference::Camera)?;
     let small = [TrainingDrive {
@@ -710,7 +696,7 @@ fn feature_learning(
     let sil = ModelSpec::new(f.backbone, Conditioning::Caca, Supervision::Sil);
     let mut results = Vec::new();
     for (label, fine_tune) in [
-        (format!("fl-{}-sil-small", sil.name()), None),
+        (format!("fl-{}-small", sil.name()), None),
         (
             format!("fl-{}-features-new-head", ssil.name()),
             Some(learn::FineTune {

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use anyhow::Context as _;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use spatial::text::parse_tum;
 
@@ -120,20 +121,7 @@ pub fn write_all(
             let gt = ld.join("ground_truth.tum");
             let truth = if gt.is_file() { xy_of(&gt)? } else { Vec::new() };
             let est = xy_of(&ld.join("poses.tum"))?;
-            let (xr, yr) = square(&[truth.clone(), est.clone()].concat());
-            let mut chart = ChartBuilder::on(area)
-                .caption(name, ("sans-serif", 16))
-                .margin(8)
-                .x_label_area_size(28)
-                .y_label_area_size(44)
-                .build_cartesian_2d(xr, yr)
-                .map_err(err)?;
-            chart
-                .configure_mesh()
-                .x_desc("x m (first sweep)")
-                .y_desc("y m")
-                .draw()
-                .map_err(err)?;
+            let mut chart = map_chart(area, name, 16, "x m (first sweep)", &[&truth, &est])?;
             chart
                 .draw_series(LineSeries::new(truth, BLACK.stroke_width(2)))
                 .map_err(err)?
@@ -288,7 +276,6 @@ pub fn write_all(
             for (i, (area, tr)) in root.split_evenly((rows, cols)).iter().zip(&traces).enumerate() {
                 let route: Vec<(f64, f64)> = tr.route_xy.iter().map(|p| (p[0], p[1])).collect();
                 let ego: Vec<(f64, f64)> = tr.ego_xy.iter().map(|p| (p[0], p[1])).collect();
-                let (xr, yr) = square(&[route.clone(), ego.clone()].concat());
                 let res = summary.routes.get(i);
                 let caption = res.map_or(format!("route {i}"), |s| {
                     format!(
@@ -296,19 +283,7 @@ pub fn write_all(
                         s.route_completion_pct, s.driving_score_pct, s.status
                     )
                 });
-                let mut chart = ChartBuilder::on(area)
-                    .caption(caption, ("sans-serif", 14))
-                    .margin(8)
-                    .x_label_area_size(28)
-                    .y_label_area_size(44)
-                    .build_cartesian_2d(xr, yr)
-                    .map_err(err)?;
-                chart
-                    .configure_mesh()
-                    .x_desc("x m")
-                    .y_desc("y m")
-                    .draw()
-                    .map_err(err)?;
+                let mut chart = map_chart(area, &caption, 14, "x m", &[&route, &ego])?;
                 chart
                     .draw_series(LineSeries::new(route, RGBColor(170, 170, 170).stroke_width(4)))
                     .map_err(err)?;
@@ -331,6 +306,32 @@ pub fn write_all(
         })?);
     }
     Ok(files)
+}
+
+/// An equal-aspect x/y chart (metres) around every point of `paths`, with its mesh drawn.
+fn map_chart<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    caption: &str,
+    font: u32,
+    x_desc: &str,
+    paths: &[&Vec<(f64, f64)>],
+) -> anyhow::Result<ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>> {
+    let all: Vec<(f64, f64)> = paths.iter().flat_map(|p| p.iter().copied()).collect();
+    let (xr, yr) = square(&all);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", font))
+        .margin(8)
+        .x_label_area_size(28)
+        .y_label_area_size(44)
+        .build_cartesian_2d(xr, yr)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc("y m")
+        .draw()
+        .map_err(err)?;
+    Ok(chart)
 }
 
 /// A line chart of named series with a legend.
