@@ -15,6 +15,11 @@
 
 use std::time::Duration;
 
+/// The allocator the `ssil` binary uses (see ARCHITECTURE.md: glibc's returns the large
+/// per-step buffers to the OS and refaults them, ~1.5× slower training steps).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use candle_core::{Device, Module, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
 use cross_attention::{BlockConfig, CrossAttentionBlock, Linear, SelfAttentionBlock};

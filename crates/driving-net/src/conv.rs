@@ -7,21 +7,24 @@
 //!
 //! * forward: images are processed in parallel (one task per image); each image's output rows
 //!   go in blocks of about 1 MiB of im2col values (`(rows, k·k·c_in)`, columns `(ky, kx, c)`,
-//!   one contiguous copy per kernel row), each block multiplied by the `(k·k·c_in, c_out)`
-//!   weight matrix with candle's matmul (the `gemm` crate), and an epilogue adds the bias and
-//!   applies the ReLU while copying the product out. Blocks stay in L2 for the matmul's packing;
-//!   a strided input (the NCHW-permuted image batch) is first copied to contiguous NHWC once.
-//!   The output is NHWC, so the next layer reads contiguous channel runs and the last layer's
-//!   tokens are a plain reshape.
-//! * backward: per image and block, one pass masks the output gradient by the ReLU and sums the
-//!   bias gradient; im2col is recomputed; the kernel gradient is `dYᵀ · cols`; the input
-//!   gradient, only when the input needs one (never for the images), is `dY · Wᵀ` followed by a
-//!   col2im pass into the image's slice. Per-image partial sums are added in image order, so
-//!   results do not depend on the thread count.
+//!   one contiguous copy per kernel row) in a scratch buffer reused across blocks, each block
+//!   multiplied by the `(k·k·c_in, c_out)` weight matrix straight into the output rows (faer's
+//!   matmul on slice views, on the task's own thread; the pool only when there are fewer images
+//!   than threads), then the bias and ReLU in place. Blocks stay in L2 for the matmul's
+//!   packing; a strided input (the NCHW-permuted image batch) is first copied to contiguous
+//!   NHWC once. The output is NHWC, so the next layer reads contiguous channel runs and the
+//!   last layer's tokens are a plain reshape.
+//! * backward: per image and block, one branch-free pass masks the output gradient by the ReLU
+//!   and sums the bias gradient (it vectorises; the branchy form was a third of the first
+//!   layer's backward); im2col is recomputed; the kernel gradient is accumulated in place,
+//!   `dW += colsᵀ · dY`; the input gradient, only when the input needs one (never for the
+//!   images), is `dY · Wᵀ` followed by a col2im pass into the image's slice. Per-image partial
+//!   sums are added in image order, so results do not depend on the thread count.
 //!
 //! The op is one graph node: candle's backprop allocates and accumulates a gradient buffer per
 //! node, so fusing bias and ReLU into the convolution also saves two full passes per layer.
 
+use crate::gemm::{Field, RowMajor, Threads, matmul_into};
 use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Storage, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
 use cross_attention::ops::Real;
@@ -259,9 +262,10 @@ fn block_rows(row_len: usize, target: usize) -> usize {
     (target / row_len.max(1)).max(16)
 }
 
-/// Forward, one task per image, each image in blocks of rows: im2col of the block, one matmul,
-/// and the bias + ReLU epilogue written while copying the product out.
-fn conv_forward<T: Real>(
+/// Forward, one task per image, each image in blocks of rows: im2col of the block into a
+/// scratch buffer reused across blocks, one product written straight into the output rows, and
+/// the bias + ReLU epilogue in place.
+fn conv_forward<T: Real + Field>(
     op: &ConvOp,
     x: &[T],
     d: Nhwc,
@@ -272,11 +276,7 @@ fn conv_forward<T: Real>(
     let (oh, ow) = output_dims("ssil-conv2d", d, g)?;
     let c_out = bias.len();
     let kk = g.kernel * g.kernel * d.c;
-    let wm = Tensor::from_vec(
-        weight_matrix_of(w, c_out, d.c, g.kernel),
-        (kk, c_out),
-        &Device::Cpu,
-    )?;
+    let wm = weight_matrix_of(w, c_out, d.c, g.kernel);
     let rows = oh * ow;
     let shape = Shape::from((d.b, oh, ow, c_out));
     let mut out = vec![T::zero(); d.b * rows * c_out];
@@ -289,38 +289,50 @@ fn conv_forward<T: Real>(
         Some((v, nd)) => (v.as_slice(), *nd),
         None => (x, d),
     };
-    out.par_chunks_mut(rows * c_out)
-        .enumerate()
-        .try_for_each(|(bi, img)| -> candle_core::Result<()> {
+    let threads = Threads::for_tasks(d.b);
+    out.par_chunks_mut(rows * c_out).enumerate().for_each_init(
+        || Vec::with_capacity(block * kk),
+        |cols, (bi, img)| {
             for (blk, dst) in img.chunks_mut(block * c_out).enumerate() {
                 let n = dst.len() / c_out;
-                let mut cols = Vec::with_capacity(n * kk);
-                im2col_append(&mut cols, x, d, (bi, blk * block..blk * block + n), g, ow);
-                let y = Tensor::from_vec(cols, (n, kk), &Device::Cpu)?.matmul(&wm)?;
-                with_slice::<T, _>(&y, |src| {
-                    for (drow, srow) in dst.chunks_exact_mut(c_out).zip(src.chunks_exact(c_out)) {
-                        for ((o, &v), &b) in drow.iter_mut().zip(srow).zip(bias) {
-                            let v = v + b;
-                            *o = if op.relu && v < T::zero() { T::zero() } else { v };
-                        }
+                cols.clear();
+                im2col_append(cols, x, d, (bi, blk * block..blk * block + n), g, ow);
+                matmul_into(
+                    dst,
+                    RowMajor::new(cols, n, kk),
+                    RowMajor::new(&wm, kk, c_out),
+                    false,
+                    threads,
+                );
+                for row in dst.chunks_exact_mut(c_out) {
+                    for (v, &b) in row.iter_mut().zip(bias) {
+                        let s = *v + b;
+                        *v = if op.relu && s < T::zero() { T::zero() } else { s };
                     }
-                    Ok(())
-                })?;
+                }
             }
-            Ok(())
-        })?;
+        },
+    );
     Ok((out, shape))
 }
 
 /// The gradients of one convolution: input (when needed), kernel `(c_out, c_in, k, k)`, bias.
 type ConvGrads<T> = (Option<Vec<T>>, Vec<T>, Vec<T>);
 
+/// Scratch buffers of one backward task, reused across its blocks and images.
+struct BackwardScratch<T> {
+    dy: Vec<T>,
+    cols: Vec<T>,
+    dcols: Vec<T>,
+}
+
 /// Backward, one task per image, each image in the forward's row blocks: the ReLU mask and bias
-/// gradient of the block, im2col recomputed, the kernel gradient `colsᵀ · dY`, and when
-/// `need_dx` the input gradient `dY · Wᵀ` scattered by col2im into the image's slice. Per-image
-/// partial sums are added in image order afterwards (deterministic).
+/// gradient of the block, im2col recomputed, the kernel gradient accumulated as
+/// `dW += colsᵀ · dY`, and when `need_dx` the input gradient `dY · Wᵀ` scattered by col2im into
+/// the image's slice. Per-image partial sums are added in image order afterwards
+/// (deterministic).
 #[allow(clippy::too_many_arguments)]
-fn conv_backward<T: Real>(
+fn conv_backward<T: Real + Field>(
     g: ConvGeometry,
     x: &[T],
     d: Nhwc,
@@ -334,8 +346,7 @@ fn conv_backward<T: Real>(
     let k = g.kernel;
     let kk = k * k * d.c;
     let rows = oh * ow;
-    let wm = Tensor::from_vec(weight_matrix_of(w, c_out, d.c, k), (kk, c_out), &Device::Cpu)?;
-    let wmt = wm.t()?;
+    let wm = weight_matrix_of(w, c_out, d.c, k);
     let image = d.h * d.w * d.c;
     let block = block_rows(kk, BLOCK);
     let packed = contiguous_nhwc(x, d);
@@ -343,57 +354,66 @@ fn conv_backward<T: Real>(
         Some((v, nd)) => (v.as_slice(), *nd),
         None => (x, d),
     };
-    let task = |bi: usize, mut dst: Option<&mut [T]>| -> candle_core::Result<(Vec<T>, Vec<T>)> {
+    let threads = Threads::for_tasks(d.b);
+    let scratch = || BackwardScratch {
+        dy: Vec::with_capacity(block * c_out),
+        cols: Vec::with_capacity(block * kk),
+        dcols: Vec::new(),
+    };
+    let task = |s: &mut BackwardScratch<T>, bi: usize, mut dst: Option<&mut [T]>| -> (Vec<T>, Vec<T>) {
+        // (k·k·c_in, c_out), the weight matrix's layout
         let mut dw_sum = vec![T::zero(); kk * c_out];
         let mut db = vec![T::zero(); c_out];
         let mut r0 = 0;
         while r0 < rows {
             let n = block.min(rows - r0);
             let span = (bi * rows + r0) * c_out..(bi * rows + r0 + n) * c_out;
-            let mut dy = grad[span.clone()].to_vec();
+            let g_rows = &grad[span.clone()];
+            s.dy.clear();
             match res {
                 Some(res) => {
-                    for (grow, rrow) in dy.chunks_exact_mut(c_out).zip(res[span].chunks_exact(c_out)) {
-                        for ((gv, &rv), acc) in grow.iter_mut().zip(rrow).zip(db.iter_mut()) {
-                            if rv <= T::zero() {
-                                *gv = T::zero();
-                            }
-                            *acc += *gv;
+                    // branch-free select so the mask and the bias sum vectorise
+                    s.dy.resize(n * c_out, T::zero());
+                    for ((drow, grow), rrow) in
+                        s.dy.chunks_exact_mut(c_out)
+                            .zip(g_rows.chunks_exact(c_out))
+                            .zip(res[span].chunks_exact(c_out))
+                    {
+                        for (((dv, &gv), &rv), acc) in drow.iter_mut().zip(grow).zip(rrow).zip(db.iter_mut())
+                        {
+                            let v = if rv > T::zero() { gv } else { T::zero() };
+                            *dv = v;
+                            *acc += v;
                         }
                     }
                 }
                 None => {
-                    for grow in dy.chunks_exact(c_out) {
+                    s.dy.extend_from_slice(g_rows);
+                    for grow in g_rows.chunks_exact(c_out) {
                         for (&gv, acc) in grow.iter().zip(db.iter_mut()) {
                             *acc += gv;
                         }
                     }
                 }
             }
-            let dy = Tensor::from_vec(dy, (n, c_out), &Device::Cpu)?;
-            let mut cols = Vec::with_capacity(n * kk);
-            im2col_append(&mut cols, x, d, (bi, r0..r0 + n), g, ow);
-            let cols = Tensor::from_vec(cols, (n, kk), &Device::Cpu)?;
-            let dw = dy.t()?.matmul(&cols)?;
-            with_slice::<T, _>(&dw, |s| {
-                // dw is (c_out, k·k·c_in): accumulate transposed into (k·k·c_in, c_out)
-                for (o, row) in s.chunks_exact(kk).enumerate() {
-                    for (j, &v) in row.iter().enumerate() {
-                        dw_sum[j * c_out + o] += v;
-                    }
-                }
-                Ok(())
-            })?;
+            s.cols.clear();
+            im2col_append(&mut s.cols, x, d, (bi, r0..r0 + n), g, ow);
+            let dy = RowMajor::new(&s.dy, n, c_out);
+            matmul_into(&mut dw_sum, RowMajor::new(&s.cols, n, kk).t(), dy, true, threads);
             if let Some(dst) = dst.as_deref_mut() {
-                let dcols = dy.matmul(&wmt)?;
-                with_slice::<T, _>(&dcols, |src| {
-                    col2im_rows(dst, src, r0, (d.h, d.w, d.c), g, ow);
-                    Ok(())
-                })?;
+                s.dcols.resize(n * kk, T::zero());
+                matmul_into(
+                    &mut s.dcols,
+                    dy,
+                    RowMajor::new(&wm, kk, c_out).t(),
+                    false,
+                    threads,
+                );
+                col2im_rows(dst, &s.dcols, r0, (d.h, d.w, d.c), g, ow);
             }
             r0 += n;
         }
-        Ok((dw_sum, db))
+        (dw_sum, db)
     };
     let mut dx = if need_dx {
         vec![T::zero(); d.b * image]
@@ -403,13 +423,13 @@ fn conv_backward<T: Real>(
     let partials: Vec<(Vec<T>, Vec<T>)> = if need_dx && image > 0 {
         dx.par_chunks_mut(image)
             .enumerate()
-            .map(|(bi, dst)| task(bi, Some(dst)))
-            .collect::<candle_core::Result<_>>()?
+            .map_init(scratch, |s, (bi, dst)| task(s, bi, Some(dst)))
+            .collect()
     } else {
         (0..d.b)
             .into_par_iter()
-            .map(|bi| task(bi, None))
-            .collect::<candle_core::Result<_>>()?
+            .map_init(scratch, |s, bi| task(s, bi, None))
+            .collect()
     };
     let mut sum = vec![T::zero(); kk * c_out];
     let mut db = vec![T::zero(); c_out];

@@ -29,6 +29,7 @@
 pub mod checkpoint;
 pub mod conv;
 mod error;
+mod gemm;
 mod image;
 mod model;
 mod net;

@@ -47,6 +47,12 @@ enum Command {
     Pipeline(pipeline::PipelineArgs),
 }
 
+/// mimalloc instead of the system allocator: training allocates and frees tens of MB per
+/// step (activations, candle's gradient buffers); glibc hands them back to the OS and refaults
+/// them every step (measured: PilotNet training step 340 → 215 ms, ARCHITECTURE.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(

@@ -50,38 +50,57 @@ fn conv_gradients_match_finite_differences() {
     }
 }
 
-#[test]
-fn conv_matches_candle_conv2d() {
-    // a size where candle's own backward works: (H − k) % s == (W − k) % s
-    let geometry = ConvGeometry {
-        kernel: 3,
-        stride: 2,
-        padding: 0,
-    };
-    let x0 = random(&[2, 3, 9, 11], 5, DType::F32);
-    let w0 = random(&[5, 3, 3, 3], 6, DType::F32);
-    let b0 = random(&[5], 7, DType::F32);
-    let xv = Var::from_tensor(&x0).unwrap();
-    let wv = Var::from_tensor(&w0).unwrap();
-    let bv = Var::from_tensor(&b0).unwrap();
+/// Ours against candle's conv2d + bias + ReLU: forward and all three gradients. `x` is NCHW
+/// and permuted to NHWC (the strided read).
+fn check_against_candle(
+    x_nchw: &[usize],
+    c_out: usize,
+    geometry: ConvGeometry,
+    dtype: DType,
+    tol: f64,
+    seed: u64,
+) {
+    let (c_in, k) = (x_nchw[1], geometry.kernel);
+    let xv = Var::from_tensor(&random(x_nchw, seed, dtype)).unwrap();
+    let wv = Var::from_tensor(&random(&[c_out, c_in, k, k], seed + 1, dtype)).unwrap();
+    let bv = Var::from_tensor(&random(&[c_out], seed + 2, dtype)).unwrap();
     let ours = conv2d_nhwc(&xv.permute((0, 2, 3, 1)).unwrap(), &wv, &bv, geometry, true)
         .unwrap()
         .permute((0, 3, 1, 2))
         .unwrap();
     let theirs = xv
-        .conv2d(&wv, 0, 2, 1, 1)
+        .conv2d(&wv, geometry.padding, geometry.stride, 1, 1)
         .unwrap()
-        .broadcast_add(&bv.reshape((1, 5, 1, 1)).unwrap())
+        .broadcast_add(&bv.reshape((1, c_out, 1, 1)).unwrap())
         .unwrap()
         .relu()
         .unwrap();
-    assert_eq!(ours.dims(), theirs.dims());
-    assert_close(&flat(&ours), &flat(&theirs), 1e-5, "forward");
-    let ga = weighted_sum(&ours, 8).backward().unwrap();
-    let gb = weighted_sum(&theirs, 8).backward().unwrap();
-    for (v, what) in [(&xv, "dx"), (&wv, "dw"), (&bv, "db")] {
-        assert_close(&grad(&ga, v), &grad(&gb, v), 1e-4, what);
+    let what = format!("{x_nchw:?} → {c_out}, {geometry:?}");
+    assert_eq!(ours.dims(), theirs.dims(), "{what}");
+    assert_close(&flat(&ours), &flat(&theirs), tol, &format!("{what}: forward"));
+    let ga = weighted_sum(&ours, seed + 3).backward().unwrap();
+    let gb = weighted_sum(&theirs, seed + 3).backward().unwrap();
+    for (v, g) in [(&xv, "dx"), (&wv, "dw"), (&bv, "db")] {
+        assert_close(&grad(&ga, v), &grad(&gb, v), tol * 10.0, &format!("{what}: {g}"));
     }
+}
+
+#[test]
+fn conv_matches_candle_conv2d() {
+    // sizes where candle's own backward works: (H − k) % s == (W − k) % s
+    let g = |kernel, stride| ConvGeometry {
+        kernel,
+        stride,
+        padding: 0,
+    };
+    check_against_candle(&[2, 3, 9, 11], 5, g(3, 2), DType::F32, 1e-5, 5);
+    // images of several im2col blocks (more output rows than one block holds), one image (the
+    // products split over the pool instead of one task per image) and three, PilotNet's first
+    // two layer shapes
+    check_against_candle(&[1, 3, 128, 160], 8, g(5, 2), DType::F64, 1e-9, 20);
+    check_against_candle(&[3, 3, 128, 160], 8, g(5, 2), DType::F64, 1e-9, 30);
+    check_against_candle(&[2, 24, 64, 64], 12, g(5, 2), DType::F64, 1e-9, 40);
+    check_against_candle(&[2, 16, 20, 24], 16, g(3, 1), DType::F64, 1e-9, 50);
 }
 
 #[test]
