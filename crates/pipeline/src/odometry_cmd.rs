@@ -29,6 +29,17 @@ pub enum ScanDataset {
     A2d2,
     /// A ROS 2 MCAP bag (or a folder of bags); PointCloud2 on `/lidar/points` of `--scene`.
     Mcap,
+    /// A folder written by `ssil simulate`: its MCAP bags, read as `mcap` (with the expert's
+    /// steering, instructions and ground-truth poses on their own channels).
+    Synthetic,
+}
+
+impl ScanDataset {
+    /// Whether the dataset is read as ROS 2 MCAP bags.
+    #[must_use]
+    pub fn is_mcap(self) -> bool {
+        matches!(self, Self::Mcap | Self::Synthetic)
+    }
 }
 
 /// A switch.
@@ -179,7 +190,7 @@ enum Source {
     Driving(Box<dyn dataset::DrivingDataset>, usize),
 }
 
-/// Opens a multi-scene dataset for `--dataset nuscenes|a2d2|mcap`.
+/// Opens a multi-scene dataset for `--dataset nuscenes|a2d2|mcap|synthetic`.
 pub fn open_driving(
     kind: ScanDataset,
     root: &Path,
@@ -194,11 +205,13 @@ pub fn open_driving(
             root,
             dataset_a2d2::A2d2Config::new(),
         )?),
-        ScanDataset::Mcap => Box::new(dataset_mcap::McapDataset::open(
+        ScanDataset::Mcap | ScanDataset::Synthetic => Box::new(dataset_mcap::McapDataset::open(
             root,
             dataset_mcap::ReaderConfig::ssil(),
         )?),
-        other => bail!("--dataset {other:?} has no scenes of driving frames (use nuscenes, a2d2 or mcap)"),
+        other => bail!(
+            "--dataset {other:?} has no scenes of driving frames (use nuscenes, a2d2, mcap or synthetic)"
+        ),
     })
 }
 
@@ -225,7 +238,7 @@ impl Source {
                 let axes = AxisConvention::from(args.pcd_frame);
                 Self::Pcd(PcdDir::open(&args.root, axes)?)
             }
-            ScanDataset::Nuscenes | ScanDataset::A2d2 | ScanDataset::Mcap => {
+            ScanDataset::Nuscenes | ScanDataset::A2d2 | ScanDataset::Mcap | ScanDataset::Synthetic => {
                 let ds = open_driving(args.dataset, &args.root, &args.nuscenes_version)?;
                 let scene = scene_index(ds.as_ref(), &args.scene, &args.root)?;
                 for w in &ds.scenes()[scene].warnings {

@@ -417,6 +417,25 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no scene `7`"));
+    // `--dataset synthetic`: the folder `ssil simulate` wrote, read as its bags, gives the same
+    // poses as the bag itself.
+    let poses_dir = dir.0.join("odom-dir.txt");
+    let o = ssil(&[
+        "odometry",
+        "--dataset",
+        "synthetic",
+        "--root",
+        s(&out.join("simulate/town01")),
+        "--out",
+        s(&poses_dir),
+        "--format",
+        "tum",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read_to_string(&poses_dir).unwrap(),
+        std::fs::read_to_string(&poses).unwrap()
+    );
 }
 
 #[test]

@@ -430,7 +430,8 @@ fn recorded(
     out: &Path,
 ) -> anyhow::Result<Prepared> {
     let ds = open_driving(kind, root, nuscenes_version)?;
-    let mcap = matches!(kind, ScanDataset::Mcap)
+    let mcap = kind
+        .is_mcap()
         .then(|| samples::open_bag(root, Reference::Lidar))
         .transpose()?;
     let vehicle_name = cfg.data.vehicle.clone().unwrap_or_else(|| {
