@@ -4,7 +4,7 @@ use candle_core::Tensor;
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use crate::conv::{Conv2d, ConvGeometry};
+use crate::conv::{Conv2d, ConvGeometry, conv_relu_stack};
 use crate::image::ImageShape;
 use crate::{Error, Result};
 
@@ -160,10 +160,8 @@ impl PilotNet {
     /// On an image of the wrong shape.
     pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
         let b = self.config.input.check_batch(images)?;
-        let mut x = images.permute((0, 2, 3, 1))?;
-        for conv in &self.convs {
-            x = conv.forward(&x, true)?;
-        }
+        // one graph node for the whole stack (see `conv_relu_stack`)
+        let x = conv_relu_stack(&images.permute((0, 2, 3, 1))?, &self.convs)?;
         Ok(x.reshape((b, self.tokens.0, self.tokens.1))?)
     }
 }

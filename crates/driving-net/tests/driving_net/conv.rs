@@ -1,7 +1,8 @@
 //! The im2col convolution op against finite differences and candle's own conv2d.
 
 use candle_core::{DType, Var};
-use driving_net::conv::{ConvGeometry, conv2d_nhwc};
+use driving_net::ParamStore;
+use driving_net::conv::{Conv2d, ConvGeometry, conv_relu_stack, conv2d_nhwc};
 
 use crate::common::*;
 
@@ -117,4 +118,47 @@ fn conv_rejects_bad_shapes() {
     let w = random(&[4, 3, 5, 5], 10, DType::F32);
     let x = random(&[1, 8, 8, 2], 9, DType::F32);
     assert!(conv2d_nhwc(&x, &w, &b, g, false).is_err());
+}
+
+/// The stack op (one graph node) against the same layers chained one node each: output and the
+/// gradients of the input and every parameter; an NCHW-permuted (strided) input.
+#[test]
+fn conv_stack_matches_the_chained_layers() {
+    let store = ParamStore::new(3);
+    let vb = store.var_builder();
+    let g = |kernel, stride| ConvGeometry {
+        kernel,
+        stride,
+        padding: 0,
+    };
+    let layers = [
+        Conv2d::new(3, 6, g(5, 2), vb.pp("c0")).unwrap(),
+        Conv2d::new(6, 8, g(3, 2), vb.pp("c1")).unwrap(),
+        Conv2d::new(8, 5, g(3, 1), vb.pp("c2")).unwrap(),
+    ];
+    let xv = Var::from_tensor(&random(&[2, 3, 41, 47], 60, DType::F32)).unwrap();
+    let x = xv.permute((0, 2, 3, 1)).unwrap();
+    let stacked = conv_relu_stack(&x, &layers).unwrap();
+    let mut chained = x.clone();
+    for l in &layers {
+        chained = l.forward(&chained, true).unwrap();
+    }
+    assert_eq!(stacked.dims(), chained.dims());
+    assert_close(&flat(&stacked), &flat(&chained), 1e-6, "forward");
+    let ga = weighted_sum(&stacked, 61).backward().unwrap();
+    let gb = weighted_sum(&chained, 61).backward().unwrap();
+    assert_close(&grad(&ga, &xv), &grad(&gb, &xv), 1e-5, "dx");
+    let vars = store.vars().unwrap();
+    assert_eq!(vars.len(), 6);
+    for (name, v) in &vars {
+        assert_close(&grad(&ga, v), &grad(&gb, v), 1e-5, name);
+    }
+    // the images need no gradient: none is computed, the parameters still get theirs
+    let gi = weighted_sum(&conv_relu_stack(&x.detach(), &layers).unwrap(), 61)
+        .backward()
+        .unwrap();
+    assert!(gi.get(xv.as_tensor()).is_none());
+    for (name, v) in &vars {
+        assert_close(&grad(&gi, v), &grad(&gb, v), 1e-5, name);
+    }
 }
