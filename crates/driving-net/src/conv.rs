@@ -9,11 +9,12 @@
 //!   go in blocks of about 1 MiB of im2col values (`(rows, k·k·c_in)`, columns `(ky, kx, c)`,
 //!   one contiguous copy per kernel row) in a scratch buffer reused across blocks, each block
 //!   multiplied by the `(k·k·c_in, c_out)` weight matrix straight into the output rows (faer's
-//!   matmul on slice views, on the task's own thread; the pool only when there are fewer images
-//!   than threads), then the bias and ReLU in place. Blocks stay in L2 for the matmul's
-//!   packing; a strided input (the NCHW-permuted image batch) is first copied to contiguous
-//!   NHWC once. The output is NHWC, so the next layer reads contiguous channel runs and the
-//!   last layer's tokens are a plain reshape.
+//!   matmul on slice views, on the task's own thread), then the bias and ReLU in place. With
+//!   fewer images than threads (inference) the blocks are smaller and run in parallel, so
+//!   im2col is spread over the pool as well (batch-1 PilotNet 4.8 → 3.4 ms). Blocks stay in L2
+//!   for the matmul's packing; a strided input (the NCHW-permuted image batch) is first copied
+//!   to contiguous NHWC once. The output is NHWC, so the next layer reads contiguous channel
+//!   runs and the last layer's tokens are a plain reshape.
 //! * backward: per image and block, one branch-free pass masks the output gradient by the ReLU
 //!   and sums the bias gradient (it vectorises; the branchy form was a third of the first
 //!   layer's backward); im2col is recomputed; the kernel gradient is accumulated in place,
@@ -294,30 +295,39 @@ fn conv_forward<T: Real + Field>(
         Some((v, nd)) => (v.as_slice(), *nd),
         None => (x, d),
     };
-    let threads = Threads::for_tasks(d.b);
-    out.par_chunks_mut(rows * c_out).enumerate().for_each_init(
-        || Vec::with_capacity(block * kk),
-        |cols, (bi, img)| {
-            for (blk, dst) in img.chunks_mut(block * c_out).enumerate() {
-                let n = dst.len() / c_out;
-                cols.clear();
-                im2col_append(cols, x, d, (bi, blk * block..blk * block + n), g, ow);
-                matmul_into(
-                    dst,
-                    RowMajor::new(cols, n, kk),
-                    RowMajor::new(&wm, kk, c_out),
-                    false,
-                    threads,
-                );
-                for row in dst.chunks_exact_mut(c_out) {
-                    for (v, &b) in row.iter_mut().zip(bias) {
-                        let s = *v + b;
-                        *v = if op.relu && s < T::zero() { T::zero() } else { s };
+    // Fewer images than threads (inference): smaller blocks, run in parallel, so im2col and the
+    // epilogue are spread over the pool too and not only the products.
+    let pool = rayon::current_num_threads();
+    let block = if d.b < pool {
+        block.min(rows.div_ceil(4 * pool).max(16))
+    } else {
+        block
+    };
+    out.par_chunks_mut(rows * c_out)
+        .enumerate()
+        .for_each(|(bi, img)| {
+            img.par_chunks_mut(block * c_out).enumerate().for_each_init(
+                || Vec::with_capacity(block * kk),
+                |cols, (blk, dst)| {
+                    let n = dst.len() / c_out;
+                    cols.clear();
+                    im2col_append(cols, x, d, (bi, blk * block..blk * block + n), g, ow);
+                    matmul_into(
+                        dst,
+                        RowMajor::new(cols, n, kk),
+                        RowMajor::new(&wm, kk, c_out),
+                        false,
+                        Threads::One,
+                    );
+                    for row in dst.chunks_exact_mut(c_out) {
+                        for (v, &b) in row.iter_mut().zip(bias) {
+                            let s = *v + b;
+                            *v = if op.relu && s < T::zero() { T::zero() } else { s };
+                        }
                     }
-                }
-            }
-        },
-    );
+                },
+            );
+        });
     Ok((out, shape))
 }
 
