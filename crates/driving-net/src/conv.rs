@@ -268,9 +268,9 @@ fn block_rows(row_len: usize, target: usize) -> usize {
     (target / row_len.max(1)).max(16)
 }
 
-/// Forward, one task per image, each image in blocks of rows: im2col of the block into a
-/// scratch buffer reused across blocks, one product written straight into the output rows, and
-/// the bias + ReLU epilogue in place.
+/// Forward in blocks of output rows, parallel over images and over each image's blocks: im2col
+/// of the block into a scratch buffer reused across blocks, one product written straight into
+/// the output rows, and the bias + ReLU epilogue in place.
 fn conv_forward<T: Real + Field>(
     op: &ConvOp,
     x: &[T],
@@ -732,7 +732,9 @@ impl StackOp {
             dims.push(nhwc_contiguous(&Shape::from((d.b, oh, ow, c_out)))?);
         }
         let mut dparams = vec![T::zero(); params.len()];
-        let mut g: Vec<T> = grad.to_vec();
+        // the gradient flowing down: the op's incoming one for the last layer, then each
+        // layer's input gradient
+        let mut below: Option<Vec<T>> = None;
         let mut dx_out = None;
         for i in (0..n).rev() {
             let (geometry, _, c_out) = self.layers[i];
@@ -748,21 +750,23 @@ impl StackOp {
             };
             let (wr, br) = &ranges[i];
             let want_dx = i > 0 || need_dx;
+            let g = below.as_deref().unwrap_or(grad);
             let (dx, dw, db) = conv_backward(
                 geometry,
                 input,
                 dims[i],
                 &params[wr.clone()],
-                &g,
+                g,
                 Some(res),
                 c_out,
                 want_dx,
             )?;
             dparams[wr.clone()].copy_from_slice(&dw);
             dparams[br.clone()].copy_from_slice(&db);
-            match dx {
-                Some(dx) if i > 0 => g = dx,
-                dx => dx_out = dx,
+            if i > 0 {
+                below = dx;
+            } else {
+                dx_out = dx;
             }
         }
         Ok((dx_out, dparams))
@@ -862,9 +866,17 @@ impl candle_core::CustomOp2 for StackOp {
 /// `f32`/`f64`.
 pub fn conv_relu_stack(x: &Tensor, layers: &[Conv2d]) -> Result<Tensor> {
     let mut params = Vec::with_capacity(2 * layers.len());
-    let mut specs = Vec::with_capacity(layers.len());
-    for l in layers {
+    let mut specs: Vec<(ConvGeometry, usize, usize)> = Vec::with_capacity(layers.len());
+    for (i, l) in layers.iter().enumerate() {
         let (c_out, c_in, _, _) = l.weight.dims4()?;
+        if let Some(&(_, _, prev_out)) = specs.last()
+            && prev_out != c_in
+        {
+            return Err(Error::Config(format!(
+                "convolution stack: layer {i} takes {c_in} channels, layer {} gives {prev_out}",
+                i - 1
+            )));
+        }
         specs.push((l.geometry, c_in, c_out));
         params.push(l.weight.flatten_all()?);
         params.push(l.bias.flatten_all()?);

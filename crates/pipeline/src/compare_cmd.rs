@@ -19,7 +19,8 @@ use crate::scene_odometry;
 /// Arguments of `ssil compare-steering`.
 #[derive(Debug, Args)]
 pub struct CompareArgs {
-    /// Dataset with measured steering: nuscenes (CAN bus), a2d2 (bus signals) or mcap.
+    /// Dataset with measured steering: nuscenes (CAN bus), a2d2 (bus signals), mcap or synthetic
+    /// (the expert's steering channel).
     #[arg(long, value_enum)]
     pub dataset: ScanDataset,
     /// Dataset root (or bag).

@@ -80,7 +80,7 @@ pub struct OdometryArgs {
     /// vertical-angle bias (as KISS-ICP's KITTI loader does).
     #[arg(long, value_enum, default_value = "on")]
     pub kitti_vertical_correction: OnOff,
-    /// Scene (name or 0-based index) for multi-scene datasets (nuscenes, a2d2, mcap).
+    /// Scene (name or 0-based index) for multi-scene datasets (nuscenes, a2d2, mcap, synthetic).
     #[arg(long, default_value = "0")]
     pub scene: String,
     /// nuScenes version folder.

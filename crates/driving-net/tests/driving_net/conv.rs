@@ -148,11 +148,23 @@ fn conv_stack_matches_the_chained_layers() {
     let ga = weighted_sum(&stacked, 61).backward().unwrap();
     let gb = weighted_sum(&chained, 61).backward().unwrap();
     assert_close(&grad(&ga, &xv), &grad(&gb, &xv), 1e-5, "dx");
-    let vars = store.vars().unwrap();
+    let vars: Vec<_> = store
+        .vars()
+        .unwrap()
+        .into_iter()
+        .filter(|(name, _)| name.starts_with('c'))
+        .collect();
     assert_eq!(vars.len(), 6);
     for (name, v) in &vars {
         assert_close(&grad(&ga, v), &grad(&gb, v), 1e-5, name);
     }
+    // layers whose channels do not chain are an error, not a panic
+    let odd = [
+        Conv2d::new(3, 6, g(5, 2), vb.pp("d0")).unwrap(),
+        Conv2d::new(7, 5, g(3, 1), vb.pp("d1")).unwrap(),
+    ];
+    let e = conv_relu_stack(&x, &odd).unwrap_err().to_string();
+    assert!(e.contains("layer 1 takes 7 channels"), "{e}");
     // the images need no gradient: none is computed, the parameters still get theirs
     let gi = weighted_sum(&conv_relu_stack(&x.detach(), &layers).unwrap(), 61)
         .backward()

@@ -28,7 +28,7 @@ pub struct PipelineConfig {
     pub models: Vec<ModelSpec>,
     /// Closed-loop evaluation in the test town.
     pub closed_loop: ClosedLoopSettings,
-    /// Recorded data (`--dataset nuscenes|a2d2|mcap`); unused on the synthetic world.
+    /// Recorded data (`--dataset nuscenes|a2d2|mcap|synthetic`); unused on the built-in world.
     #[serde(default)]
     pub data: DataSettings,
     /// The paper's Table V (synthetic world only).

@@ -16,7 +16,7 @@
 //! The test town is never used for model selection: the kept checkpoint is the one with the
 //! lowest validation MSE on the training towns.
 //!
-//! On recorded data (`--dataset nuscenes|a2d2|mcap --root PATH`) stages 2–5 run on the
+//! On recorded data (`--dataset nuscenes|a2d2|mcap|synthetic --root PATH`) stages 2–5 run on the
 //! dataset's scenes instead: SIL learns the measured steering (or a bag's expert channel), the
 //! test scenes come from the paper's split (or `data.test_scenes`), and there is no closed loop.
 //! The first stages' keys there hold the dataset's path and scene identity rather than a hash
