@@ -237,8 +237,10 @@ pub enum ReadError {
 /// A run that cannot be recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
-    /// The MCAP writer failed (usually an IO error of the sink).
-    #[error("MCAP writer: {0}")]
+    /// The MCAP writer failed (usually an IO error of the sink). The message carries the
+    /// whole cause chain: the mcap crate reports a failed sink write as "Record parse failed"
+    /// with the IO error only as its source.
+    #[error("MCAP writer: {}", cause_chain(.0))]
     Mcap(#[from] mcap::McapError),
     /// An IO error on a named file.
     #[error("{}: {source}", path.display())]
@@ -310,4 +312,33 @@ pub enum WriteError {
         /// Number of labels.
         labels: usize,
     },
+    /// [`crate::BackgroundWriter`] could not start its thread.
+    #[error("cannot start the MCAP writing thread: {source}")]
+    Thread {
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// [`crate::BackgroundWriter`] was used after its error had been returned.
+    #[error("the MCAP writing thread stopped after an earlier error")]
+    WriterStopped,
+    /// [`crate::BackgroundWriter`]'s thread panicked (a bug).
+    #[error("the MCAP writing thread panicked")]
+    WriterPanicked,
+}
+
+/// `error: cause: cause …`, without repeating a cause that its parent's message already
+/// contains.
+fn cause_chain(error: &dyn std::error::Error) -> String {
+    let mut out = error.to_string();
+    let mut next = error.source();
+    while let Some(cause) = next {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        next = cause.source();
+    }
+    out
 }

@@ -12,7 +12,8 @@
 //! - [`BagWriter`] / [`write_run`]: record a run (a sequence of [`dataset::Frame`] plus the
 //!   expert's [`ExpertLabel`]s) into any `Write + Seek` sink: profile `ros2`, encoding `cdr`,
 //!   schemas embedded, zstd chunks by default (or lz4, uncompressed, unchunked), `log_time` =
-//!   header stamp, topics from [`Topics::ssil`];
+//!   header stamp, topics from [`Topics::ssil`]; [`BackgroundWriter`] does the same on a thread
+//!   of its own (the same bytes), so recording overlaps with producing the next frame;
 //! - [`McapDataset`]: a bag, or a folder of bags (one scene per file), as a
 //!   [`dataset::DrivingDataset`]: messages are indexed once (header stamp and file position) and
 //!   decoded on demand; frames follow the LiDAR sweeps (configurable), other streams are
@@ -35,8 +36,9 @@
 //! `world_frame → base_frame` edge; only `/tf_static` chains are followed), no interpolation
 //! between messages (nearest in time), no de-skewing, no rosbag2 `metadata.yaml` (split bags are
 //! separate scenes), no topic type hashes in channel metadata, no printing and no file writes
-//! except [`write_run_file`].
+//! except [`write_run_file`]; the only thread it starts is [`BackgroundWriter`]'s.
 
+mod background;
 pub mod cdr;
 mod error;
 mod header;
@@ -51,6 +53,7 @@ mod summary;
 pub mod topics;
 mod writer;
 
+pub use background::BackgroundWriter;
 pub use cdr::{CdrReader, CdrWriter, Encapsulation, RosMessage};
 pub use error::{CdrError, MessageLocation, ReadError, WriteError};
 pub use header::{Header, RosTime, peek_header_stamp};

@@ -70,6 +70,13 @@ pub struct WriterConfig {
     pub chunking: Chunking,
     /// Target uncompressed size of a chunk, bytes (a chunk is closed once it is larger).
     pub chunk_size_bytes: u64,
+    /// Compression level of the chunks: zstd 1–22, lz4 0–12; 0 is the library's default
+    /// (zstd 3).
+    pub compression_level: u32,
+    /// zstd worker threads (0: compress on the writing thread). With workers the output is a
+    /// different (still valid) byte stream than without; the default keeps a bag's bytes
+    /// independent of the machine's core count.
+    pub compression_threads: u32,
     /// How images are stored.
     pub camera: CameraEncoding,
     /// The topic of each stream (`None`: not recorded).
@@ -79,11 +86,17 @@ pub struct WriterConfig {
 }
 
 impl Default for WriterConfig {
-    /// zstd chunks of 1 MiB, PNG images, [`Topics::ssil`], [`FrameIds::default`].
+    /// zstd chunks of 1 MiB at level 1 on the writing thread, PNG images, [`Topics::ssil`],
+    /// [`FrameIds::default`]. Level 1 because a simulated run is written as fast as it is
+    /// simulated: on a recorded 32 × 1024 sweep + 256 × 64 camera frame it is several times
+    /// faster than level 3 for a bag a few per cent larger (`cargo bench -p driving-sim`,
+    /// `mcap_recording_only`).
     fn default() -> Self {
         Self {
             chunking: Chunking::default(),
             chunk_size_bytes: WriteOptions::DEFAULT_CHUNK_SIZE,
+            compression_level: 1,
+            compression_threads: 0,
             camera: CameraEncoding::default(),
             topics: Topics::ssil(),
             frames: FrameIds::default(),
@@ -194,6 +207,8 @@ impl<W: Write + Seek> BagWriter<W> {
             .use_chunks(use_chunks)
             .chunk_size(Some(config.chunk_size_bytes.max(1)))
             .compression(compression)
+            .compression_level(config.compression_level)
+            .compression_threads(config.compression_threads)
             .create(sink)?;
         Ok(Self {
             mcap,

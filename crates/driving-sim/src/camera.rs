@@ -12,7 +12,7 @@ use spatial::{AxisConvention, Pose, Timestamp};
 
 use crate::SimError;
 use crate::appearance::{Palette, Rgb, Weather};
-use crate::noise::{gaussian, hash3, value_noise};
+use crate::noise::{gaussian, gaussian_pair, hash3, value_noise};
 use crate::objects::{CAR_BODY_TOP_M, Pattern};
 use crate::polyline::V2;
 use crate::scene::{Scene, Tag, vec3};
@@ -169,6 +169,28 @@ fn ground_albedo(view: &RenderView<'_>, p: &Vector3<f64>, vertical: bool) -> Vec
     }
 }
 
+/// Samples of the display gamma `x^(1/2.2)` over `sqrt(x)` in [0, 1] (the curve is nearly
+/// linear in `sqrt(x)`, so linear interpolation is within 1e-4 of `powf`, 0.03 levels).
+const GAMMA_SAMPLES: usize = 1024;
+
+static GAMMA_LUT: std::sync::LazyLock<Vec<f64>> = std::sync::LazyLock::new(|| {
+    (0..=GAMMA_SAMPLES)
+        .map(|i| (i as f64 / GAMMA_SAMPLES as f64).powf(2.0 / 2.2))
+        .collect()
+});
+
+/// `x^(1/2.2)` for `x ≥ 0`: from the table up to 1, `powf` above (the sun, the sky near it).
+fn gamma(x: f64) -> f64 {
+    if x >= 1.0 {
+        return x.powf(1.0 / 2.2);
+    }
+    let f = x.sqrt() * GAMMA_SAMPLES as f64;
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // in 0..GAMMA_SAMPLES
+    let i = (f as usize).min(GAMMA_SAMPLES - 1);
+    let lut = &*GAMMA_LUT;
+    lut[i] + (lut[i + 1] - lut[i]) * (f - i as f64)
+}
+
 /// Renders one image from `world_from_camera` (camera frame in KITTI-camera axes).
 pub(crate) fn render(
     view: &RenderView<'_>,
@@ -189,10 +211,11 @@ pub(crate) fn render(
                 let d = world_from_camera.rotation * config.pixel_ray(u, v);
                 let radiance = shade(view, &qp, &origin, &d, &sun, config.max_distance_m);
                 let hsh = hash3(view.noise_seed, u64::from(u), u64::from(v));
-                for (k, c) in radiance.iter().enumerate() {
+                let (n0, n1) = gaussian_pair(hsh ^ 1);
+                let noise = [n0, n1, gaussian(hsh ^ 3)];
+                for (c, n) in radiance.iter().zip(noise) {
                     let exposed = (c * f64::from(view.weather.exposure) * view.exposure).max(0.0);
-                    let level = 255.0 * exposed.powf(1.0 / 2.2)
-                        + config.noise_std_levels * gaussian(hsh ^ (k as u64 + 1));
+                    let level = 255.0 * gamma(exposed) + config.noise_std_levels * n;
                     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // clamped to 0..=255
                     row.push(level.round().clamp(0.0, 255.0) as u8);
                 }
@@ -286,6 +309,15 @@ fn shade(
 mod tests {
     use super::*;
     use crate::lidar::tests::{heading_east, wall_scene};
+
+    #[test]
+    fn gamma_table_matches_powf() {
+        for i in 0..=20_000 {
+            let x = f64::from(i) / 10_000.0; // 0 ..= 2
+            let want = x.powf(1.0 / 2.2);
+            assert!((gamma(x) - want).abs() < 1e-4, "{x}: {} vs {want}", gamma(x));
+        }
+    }
 
     fn test_weather() -> Weather {
         Weather {

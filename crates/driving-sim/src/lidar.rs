@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use spatial::{AxisConvention, Pose, Timestamp};
 
 use crate::SimError;
-use crate::noise::{gaussian, hash3, unit};
+use crate::noise::{gaussian_pair, hash3, unit};
 use crate::polyline::V2;
 use crate::scene::{Scene, Tag};
 use crate::surface::{SurfaceKind, SurfaceMap};
@@ -157,8 +157,9 @@ pub(crate) struct Sweep {
     time_offset_s: Vec<f32>,
 }
 
-/// Columns cast by one rayon task.
-const COLUMNS_PER_TASK: usize = 16;
+/// Columns cast by one rayon task: small, because a physics step casts only its share of the
+/// sweep (≈ 200 columns at 5 steps per frame) and the tasks must balance over the threads.
+const COLUMNS_PER_TASK: usize = 4;
 
 /// One column's returns.
 type ColumnReturns = Vec<([f32; 3], f32, u16)>;
@@ -202,7 +203,8 @@ impl Sweep {
     ) {
         let scene = view.scene;
         let materials = &view.scene.materials;
-        let beams = &config.beam_elevations_rad;
+        // (sin, cos) of each beam's elevation, once per call instead of once per ray.
+        let beams: Vec<(f64, f64)> = config.beam_elevations_rad.iter().map(|e| e.sin_cos()).collect();
         // One query pipeline per chunk: the filter is not `Sync`, the physics world is.
         let chunks: Vec<Range<usize>> = columns
             .clone()
@@ -221,8 +223,7 @@ impl Sweep {
                         let origin = world_from_lidar.translation.vector;
                         let (sa, ca) = config.azimuth_rad(j).sin_cos();
                         let mut out = Vec::with_capacity(beams.len());
-                        for (b, &elev) in beams.iter().enumerate() {
-                            let (se, ce) = elev.sin_cos();
+                        for (b, &(se, ce)) in beams.iter().enumerate() {
                             let dir_sensor = Vector3::new(ce * ca, ce * sa, se);
                             let dir = world_from_lidar.rotation * dir_sensor;
                             let Some(hit) = scene.cast(&qp, &origin, &dir, config.max_range_m) else {
@@ -233,7 +234,8 @@ impl Sweep {
                                 continue;
                             }
                             let range = hit.t;
-                            let noisy = range + config.range_noise_std_m * gaussian(h ^ 0x00DD_BA11);
+                            let (range_noise, intensity_noise) = gaussian_pair(h ^ 0x00DD_BA11);
+                            let noisy = range + config.range_noise_std_m * range_noise;
                             if noisy < config.min_range_m || noisy > config.max_range_m {
                                 continue;
                             }
@@ -251,7 +253,7 @@ impl Sweep {
                                     .map_or(0.3, |m| m.reflectivity),
                             };
                             #[allow(clippy::cast_possible_truncation)]
-                            let intensity = (f64::from(reflectivity) * cos_inc + 0.01 * gaussian(h ^ 0x1717))
+                            let intensity = (f64::from(reflectivity) * cos_inc + 0.01 * intensity_noise)
                                 .clamp(0.0, 1.0) as f32;
                             let p = dir_sensor * noisy;
                             #[allow(clippy::cast_possible_truncation)] // fewer than 65536 beams (validated)

@@ -287,12 +287,13 @@ impl Scene {
         let limit = ground.map_or(max_t, |g| g.0);
         let ray = Ray::new(vec3(*origin), vec3(*dir));
         #[allow(clippy::cast_possible_truncation)]
-        if let Some((handle, hit)) = qp.cast_ray_and_get_normal(&ray, limit as f32, true) {
-            let (tag, material) = self
-                .physics
-                .colliders
-                .get(handle)
-                .map_or((Tag::Ground, GROUND_MATERIAL), |c| Tag::decode(c.user_data));
+        if let Some((handle, toi)) = qp.cast_ray(&ray, limit as f32, true)
+            && let Some(c) = self.physics.colliders.get(handle)
+            && let Some(hit) =
+                c.shape()
+                    .cast_ray_and_get_normal(c.position(), &ray, toi * 1.0001 + 1e-4, true)
+        {
+            let (tag, material) = Tag::decode(c.user_data);
             let mut normal = Vector3::new(
                 f64::from(hit.normal.x),
                 f64::from(hit.normal.y),

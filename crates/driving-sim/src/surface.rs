@@ -264,9 +264,11 @@ impl SurfaceMap {
         if cx >= self.nx || cy >= self.ny {
             return SurfaceKind::Ground;
         }
+        // Squared distances throughout: a candidate costs no square root (one for the marking
+        // at the end).
         let mut inside = false;
-        let mut min_excess = f64::INFINITY;
-        let mut mark: Option<(f64, f64)> = None; // (distance, station) to the nearest marked strip
+        let mut near = false; // within some strip's half width + the sidewalk
+        let mut mark: Option<(f64, f64)> = None; // (squared distance, station) to the nearest marked strip
         let sidewalk = self.sidewalk_width_m;
         for &i in self.cell_items(cx, cy) {
             let seg = &self.segments[i as usize];
@@ -278,18 +280,19 @@ impl SurfaceMap {
             let ap = p - seg.a;
             let t = ap.dot(&seg.ab_over_len2).clamp(0.0, 1.0);
             let foot = seg.a + (seg.b - seg.a) * t;
-            let d = (p - foot).norm();
-            let excess = d - seg.half_width_m;
-            min_excess = min_excess.min(excess);
-            if excess <= 0.0 {
+            let d2 = (p - foot).norm_squared();
+            if d2 <= seg.half_width_m * seg.half_width_m {
                 inside = true;
-                if self.strips[seg.strip as usize].markings && mark.is_none_or(|(md, _)| d < md) {
-                    mark = Some((d, seg.s0 + t * seg.len));
+                if self.strips[seg.strip as usize].markings && mark.is_none_or(|(md2, _)| d2 < md2) {
+                    mark = Some((d2, seg.s0 + t * seg.len));
                 }
+            } else if d2 < r * r {
+                near = true;
             }
         }
         if inside {
-            if let Some((d, s)) = mark {
+            if let Some((d2, s)) = mark {
+                let d = d2.sqrt();
                 if d < LINE_HALF_WIDTH_M {
                     let painted = match self.centre_line {
                         CentreLine::Solid => true,
@@ -303,7 +306,7 @@ impl SurfaceMap {
                 }
             }
             SurfaceKind::Road
-        } else if min_excess < self.sidewalk_width_m {
+        } else if near {
             SurfaceKind::Sidewalk
         } else {
             SurfaceKind::Ground

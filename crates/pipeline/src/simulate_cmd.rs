@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
 use clap::Args;
-use dataset_mcap::{BagWriter, ExpertLabel, WriterConfig};
+use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
 use driving_sim::{LidarConfig, RouteScore, SimConfig, Simulation, TownSpec, World};
 use serde::{Deserialize, Serialize};
 
@@ -110,7 +110,8 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         let bag = args.out.join(format!("{name}-s{}-r{r}.mcap", args.seed));
         let tmp = bag.with_extension("mcap.tmp");
         let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
-        let mut writer = BagWriter::new(BufWriter::new(file), WriterConfig::default())?;
+        // Encoding and compressing frame n overlaps with simulating frame n + 1.
+        let mut writer = BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?;
         let mut sim = Simulation::new(&world, route, config.clone())?;
         let bar = progress_bar(max_frames, "frames", format!("simulate route {r}"));
         let mut frames = 0;
@@ -121,13 +122,15 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
                 wheel_angle_rad: rec.expert.wheel_angle_rad,
             };
             writer
-                .write_frame(&rec.frame, Some(&label))
-                .with_context(|| format!("{}: frame {frames}", tmp.display()))?;
+                .write_frame(rec.frame, Some(label))
+                .with_context(|| format!("{}: cannot write", tmp.display()))?;
             frames += 1;
             bar.inc(1);
         }
         bar.finish_and_clear();
-        let mut sink = writer.finish()?;
+        let mut sink = writer
+            .finish()
+            .with_context(|| format!("{}: cannot write", tmp.display()))?;
         std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
         drop(sink);
         std::fs::rename(&tmp, &bag).with_context(|| format!("{}: cannot move into place", bag.display()))?;

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
 use anyhow::{Context as _, bail};
-use dataset_mcap::{BagWriter, ExpertLabel, WriterConfig};
+use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
 use driving_sim::{Leaderboard, RouteScore, RouteStatus, SimConfig, Simulation, VehicleConfig, World};
 use serde::{Deserialize, Serialize};
 
@@ -132,7 +132,7 @@ pub fn run(
             let tmp = dir.join("drive.mcap.tmp");
             let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
             Some((
-                BagWriter::new(BufWriter::new(file), WriterConfig::default())?,
+                BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?,
                 tmp,
             ))
         } else {
@@ -153,14 +153,6 @@ pub fn run(
                 trace.ego_xy.push([p.translation.x, p.translation.y]);
             }
             trace.steering_rad.push(rec.applied_steering_wheel_angle_rad);
-            if let Some((w, tmp)) = writer.as_mut() {
-                let label = ExpertLabel {
-                    steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
-                    wheel_angle_rad: rec.expert.wheel_angle_rad,
-                };
-                w.write_frame(&rec.frame, Some(&label))
-                    .with_context(|| format!("{}: cannot write", tmp.display()))?;
-            }
             if let (Some(p), Some(buf)) = (policy, pixels.as_mut()) {
                 let cam = rec
                     .frame
@@ -176,9 +168,20 @@ pub fn run(
                     bail!("the network steered {cmd}");
                 }
             }
+            // Last: the frame moves to the writing thread.
+            if let Some((w, tmp)) = writer.as_mut() {
+                let label = ExpertLabel {
+                    steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
+                    wheel_angle_rad: rec.expert.wheel_angle_rad,
+                };
+                w.write_frame(rec.frame, Some(label))
+                    .with_context(|| format!("{}: cannot write", tmp.display()))?;
+            }
         }
         if let Some((w, tmp)) = writer {
-            let mut sink = w.finish()?;
+            let mut sink = w
+                .finish()
+                .with_context(|| format!("{}: cannot write", tmp.display()))?;
             std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
             drop(sink);
             let bag = dir.join("drive.mcap");
