@@ -83,7 +83,7 @@ impl Seek for Full {
 
 #[test]
 fn a_failing_sink_is_reported() {
-    let frames = run(12);
+    let frames = run(20);
     let config = WriterConfig {
         chunk_size_bytes: 1024,
         ..WriterConfig::default()

@@ -43,7 +43,9 @@ pub const T0: i64 = 1_700_000_000_000_000_000;
 pub const DT: i64 = 100_000_000;
 
 pub fn image(i: usize) -> RgbImage {
-    RgbImage::from_fn(5, 4, |x, y| Rgb([x as u8 * 40, y as u8 * 60, i as u8 * 20]))
+    RgbImage::from_fn(5, 4, |x, y| {
+        Rgb([x as u8 * 40, y as u8 * 60, (i as u8).wrapping_mul(20)])
+    })
 }
 
 pub fn scan(i: usize, t: Timestamp) -> LidarScan {
