@@ -24,9 +24,8 @@ type Job = (Frame, Option<ExpertLabel>);
 /// [`Self::write_frame`] or from [`Self::finish`]; once it has, nothing more is written.
 pub struct BackgroundWriter<W: Write + Seek + Send + 'static> {
     queue: Option<SyncSender<Job>>,
+    /// `None` once joined: after that every call fails with [`WriteError::WriterStopped`].
     thread: Option<JoinHandle<Result<BagWriter<W>, WriteError>>>,
-    /// The writing thread's error, once it has been collected.
-    failed: bool,
 }
 
 fn run<W: Write + Seek>(mut writer: BagWriter<W>, jobs: &Receiver<Job>) -> Result<BagWriter<W>, WriteError> {
@@ -51,7 +50,6 @@ impl<W: Write + Seek + Send + 'static> BackgroundWriter<W> {
         Ok(Self {
             queue: Some(queue),
             thread: Some(thread),
-            failed: false,
         })
     }
 
@@ -87,15 +85,10 @@ impl<W: Write + Seek + Send + 'static> BackgroundWriter<W> {
 
     /// Waits for the writing thread (once).
     fn join(&mut self) -> Result<Result<BagWriter<W>, WriteError>, WriteError> {
-        if self.failed {
-            return Err(WriteError::WriterStopped);
-        }
         let Some(thread) = self.thread.take() else {
             return Err(WriteError::WriterStopped);
         };
-        let result = thread.join().map_err(|_| WriteError::WriterPanicked)?;
-        self.failed = result.is_err();
-        Ok(result)
+        thread.join().map_err(|_| WriteError::WriterPanicked)
     }
 }
 

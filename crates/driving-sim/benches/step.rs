@@ -59,6 +59,14 @@ fn bench_steps(c: &mut Criterion) {
     group.finish();
 }
 
+/// The expert's label of a simulated frame, as `ssil simulate` records it.
+fn label_of(rec: &driving_sim::Record) -> ExpertLabel {
+    ExpertLabel {
+        steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
+        wheel_angle_rad: rec.expert.wheel_angle_rad,
+    }
+}
+
 /// The target: a full step including its MCAP recording (and, printed once, the bag
 /// size per frame, so a change of compression shows its cost in bytes too). The bag is restarted every
 /// 200 frames so memory stays bounded (restarts are part of the measured time, as file
@@ -80,10 +88,7 @@ fn record_steps(
     let records: Vec<_> = (0..50).map_while(|_| sim.step().expect("step")).collect();
     let mut sizing = new_writer();
     for rec in &records {
-        let label = ExpertLabel {
-            steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
-            wheel_angle_rad: rec.expert.wheel_angle_rad,
-        };
+        let label = label_of(rec);
         sizing.write_frame(&rec.frame, Some(&label)).expect("frame");
     }
     let bytes = sizing.finish().expect("finish").into_inner().len();
@@ -105,10 +110,7 @@ fn record_steps(
                 i = 0;
             }
             let rec = &records[i];
-            let label = ExpertLabel {
-                steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
-                wheel_angle_rad: rec.expert.wheel_angle_rad,
-            };
+            let label = label_of(rec);
             writer.write_frame(&rec.frame, Some(&label)).expect("frame");
             i += 1;
         });
@@ -132,10 +134,7 @@ fn record_steps(
                 frames = 0;
             }
             if let Some(rec) = sim.step().expect("step") {
-                let label = ExpertLabel {
-                    steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
-                    wheel_angle_rad: rec.expert.wheel_angle_rad,
-                };
+                let label = label_of(&rec);
                 writer.write_frame(rec.frame, Some(label)).expect("frame");
                 frames += 1;
             }

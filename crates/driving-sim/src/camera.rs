@@ -289,9 +289,10 @@ fn shade(
     let lambert = n.dot(sun).max(0.0);
     let lit = if lambert > 0.0 && weather.shadows {
         // Objects cast shadows; the gentle terrain does not (the sun is above its slopes).
-        // (`cast_ray_and_get_normal` is several times faster than `cast_ray` in parry 0.31.)
+        // (`cast_ray`, like `Scene::cast`: parry's SIMD node test. For these short-lived shadow
+        // rays it measured the same as `cast_ray_and_get_normal`, within this machine's noise.)
         let shadow_ray = Ray::new(vec3(p + n * 0.05), vec3(*sun));
-        if qp.cast_ray_and_get_normal(&shadow_ray, 80.0, true).is_some() {
+        if qp.cast_ray(&shadow_ray, 80.0, true).is_some() {
             0.0
         } else {
             lambert
