@@ -4,7 +4,10 @@
 //! (with markings), the stubs from a junction's centre to its lanes' ends, the connectors
 //! through junctions (widened lanes), and the curve through each bend (with markings). Lookups
 //! go through a uniform grid of segment lists, so a camera or LiDAR hit costs a handful of
-//! point-to-segment distances.
+//! point-to-segment distances — and most hits none: a 25 cm raster built with the town stores
+//! the kind of every fine cell that no boundary (road edge, sidewalk edge, a painted line's
+//! band) can cross, proved with the distance's Lipschitz bound, and only points in the other
+//! cells (about one in ten near the roads of the test town) take the exact segment test.
 
 use crate::polyline::{Polyline, V2};
 use crate::road_graph::{LaneKind, RoadGraph};
@@ -58,6 +61,10 @@ struct Segment {
 /// Half width of painted lines, metres.
 const LINE_HALF_WIDTH_M: f64 = 0.06;
 const CELL_M: f64 = 8.0;
+/// Fine raster cells per coarse cell and axis (`CELL_M / FINE` = 0.25 m).
+const FINE: usize = 32;
+/// A fine cell whose kind the segment test must decide.
+const UNSURE: u8 = u8::MAX;
 
 /// The ground classification of a town.
 #[derive(Debug, Clone)]
@@ -69,6 +76,11 @@ pub(crate) struct SurfaceMap {
     ny: usize,
     cell_start: Vec<u32>,
     cell_items: Vec<u32>,
+    /// Per coarse cell: the index of its block of `FINE × FINE` fine cells in `fine`, or
+    /// `u32::MAX` for a cell no strip reaches (all open ground).
+    fine_block: std::sync::Arc<[u32]>,
+    /// The kind of each fine cell as a [`SurfaceKind`] discriminant, or [`UNSURE`].
+    fine: std::sync::Arc<[u8]>,
     lane_width_m: f64,
     sidewalk_width_m: f64,
     centre_line: CentreLine,
@@ -201,7 +213,7 @@ impl SurfaceMap {
         }
         #[allow(clippy::cast_possible_truncation)]
         cell_start.push(cell_items.len() as u32);
-        Self {
+        let mut map = Self {
             strips,
             segments,
             origin,
@@ -209,9 +221,89 @@ impl SurfaceMap {
             ny,
             cell_start,
             cell_items,
+            fine_block: std::sync::Arc::from(Vec::new()),
+            fine: std::sync::Arc::from(Vec::new()),
             lane_width_m,
             sidewalk_width_m,
             centre_line,
+        };
+        map.build_fine_raster();
+        map
+    }
+
+    /// Fills the fine raster: per fine cell, each candidate segment's distance over the cell
+    /// lies within `d(centre) ± half diagonal`; where that interval crosses no threshold of
+    /// [`Self::classify_exact`] for any segment, the cell's kind is the one at its centre.
+    fn build_fine_raster(&mut self) {
+        use rayon::prelude::*;
+        let mut fine_block = vec![u32::MAX; self.nx * self.ny];
+        let mut occupied = Vec::new();
+        for (c, b) in fine_block.iter_mut().enumerate() {
+            if self.cell_start[c] < self.cell_start[c + 1] {
+                #[allow(clippy::cast_possible_truncation)] // cells of a town fit in u32
+                {
+                    *b = occupied.len() as u32;
+                }
+                occupied.push(c);
+            }
+        }
+        let mut fine = vec![0u8; occupied.len() * FINE * FINE];
+        fine.par_chunks_mut(FINE * FINE)
+            .zip(occupied.par_iter())
+            .for_each(|(block, &c)| self.fill_block(c, block));
+        self.fine_block = fine_block.into();
+        self.fine = fine.into();
+    }
+
+    fn fill_block(&self, c: usize, block: &mut [u8]) {
+        #[allow(clippy::cast_precision_loss)] // grid indices
+        let corner = self.origin + V2::new((c % self.nx) as f64, (c / self.nx) as f64) * CELL_M;
+        let step = CELL_M / FINE as f64;
+        let h = step * std::f64::consts::FRAC_1_SQRT_2 + 1e-9; // half diagonal, rounding aside
+        let sidewalk = self.sidewalk_width_m;
+        let (lw, lhw) = (self.lane_width_m, LINE_HALF_WIDTH_M);
+        let items = &self.cell_items[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
+        for (k, out) in block.iter_mut().enumerate() {
+            #[allow(clippy::cast_precision_loss)] // fine indices
+            let p = corner + V2::new((k % FINE) as f64 + 0.5, (k / FINE) as f64 + 0.5) * step;
+            // Bounds over the cell of what `classify_cell` decides from: whether some strip
+            // contains the point, whether some sidewalk does, and the distance to the nearest
+            // marked strip containing it.
+            let (mut inside_sure, mut outside_sure) = (false, true);
+            let (mut near_sure, mut far_sure) = (false, true);
+            let (mut marked_maybe, mut mark_lo, mut mark_hi) = (false, f64::INFINITY, f64::INFINITY);
+            for &i in items {
+                let seg = &self.segments[i as usize];
+                let (w, r) = (seg.half_width_m, seg.half_width_m + sidewalk);
+                let ap = p - seg.a;
+                let t = ap.dot(&seg.ab_over_len2).clamp(0.0, 1.0);
+                let d = (p - (seg.a + (seg.b - seg.a) * t)).norm();
+                let (lo, hi) = (d - h, d + h);
+                inside_sure |= hi < w;
+                outside_sure &= lo > w;
+                near_sure |= hi < r;
+                far_sure &= lo >= r;
+                if self.strips[seg.strip as usize].markings && lo <= w {
+                    marked_maybe = true;
+                    mark_lo = mark_lo.min(lo);
+                    if hi < w {
+                        mark_hi = mark_hi.min(hi);
+                    }
+                }
+            }
+            let sure = if inside_sure {
+                // Road unless the nearest marked strip's distance may reach a painted band.
+                !marked_maybe
+                    || (mark_hi.is_finite() && mark_lo > lhw && !(mark_lo <= lw + lhw && mark_hi >= lw - lhw))
+            } else {
+                outside_sure && (near_sure || far_sure)
+            };
+            // The discriminant (`classify` reads it back); painted kinds are never sure.
+            *out = if sure {
+                self.classify_cell(p, c % self.nx, c / self.nx) as u8
+            } else {
+                UNSURE
+            };
         }
     }
 
@@ -252,7 +344,8 @@ impl SurfaceMap {
         &self.strips
     }
 
-    /// Classifies the ground at `p`.
+    /// Classifies the ground at `p`: from the fine raster where it is sure, else by
+    /// [`Self::classify_exact`] (the same answer, tested).
     #[must_use]
     pub(crate) fn classify(&self, p: V2) -> SurfaceKind {
         let rel = p - self.origin;
@@ -264,6 +357,46 @@ impl SurfaceMap {
         if cx >= self.nx || cy >= self.ny {
             return SurfaceKind::Ground;
         }
+        let block = self.fine_block[cy * self.nx + cx];
+        if block == u32::MAX {
+            return SurfaceKind::Ground;
+        }
+        #[allow(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            clippy::cast_precision_loss
+        )]
+        // non-negative; clamped into the block against rounding at its far edge
+        let (fx, fy) = (
+            (((rel.x - cx as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),
+            (((rel.y - cy as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),
+        );
+        match self.fine[block as usize * FINE * FINE + fy * FINE + fx] {
+            k if k == SurfaceKind::Road as u8 => SurfaceKind::Road,
+            k if k == SurfaceKind::Sidewalk as u8 => SurfaceKind::Sidewalk,
+            k if k == SurfaceKind::Ground as u8 => SurfaceKind::Ground,
+            _ => self.classify_cell(p, cx, cy),
+        }
+    }
+
+    /// Classifies the ground at `p` by the point-to-segment distances alone.
+    #[cfg(test)]
+    #[must_use]
+    pub(crate) fn classify_exact(&self, p: V2) -> SurfaceKind {
+        let rel = p - self.origin;
+        if rel.x < 0.0 || rel.y < 0.0 {
+            return SurfaceKind::Ground;
+        }
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked below
+        let (cx, cy) = ((rel.x / CELL_M) as usize, (rel.y / CELL_M) as usize);
+        if cx >= self.nx || cy >= self.ny {
+            return SurfaceKind::Ground;
+        }
+        self.classify_cell(p, cx, cy)
+    }
+
+    /// [`Self::classify_exact`] for a point in coarse cell `(cx, cy)`.
+    fn classify_cell(&self, p: V2, cx: usize, cy: usize) -> SurfaceKind {
         // Squared distances throughout: a candidate costs no square root (one for the marking
         // at the end).
         let mut inside = false;
@@ -436,6 +569,55 @@ mod tests {
         assert_eq!(m.classify(V2::new(10.0, -9.0)), SurfaceKind::Ground);
         assert_eq!(m.classify(V2::new(-500.0, 0.0)), SurfaceKind::Ground);
         assert!(SurfaceKind::EdgeLine.is_drivable() && !SurfaceKind::Sidewalk.is_drivable());
+    }
+
+    /// The fine raster's answer is the segment test's everywhere: on a dense lattice offset
+    /// from the raster (so points fall on all sides of cell edges) and on random points, over
+    /// a whole town with junctions, bends and a dashed centre line.
+    #[test]
+    fn the_fine_raster_agrees_with_the_segment_test() {
+        use rand::{RngExt as _, SeedableRng as _};
+        let world = crate::World::new(&TownSpec::builtin("town10").expect("town"), 1).expect("world");
+        let m = &world.surface;
+        let (lo, hi) = m.bounds();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (mut in_blocks, mut sure, mut kinds) = (0usize, 0usize, std::collections::HashSet::new());
+        let mut check = |p: V2| {
+            let (fast, exact) = (m.classify(p), m.classify_exact(p));
+            assert_eq!(fast, exact, "at ({}, {})", p.x, p.y);
+            kinds.insert(exact);
+            let rel = p - m.origin;
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            let c = (rel.y / CELL_M) as usize * m.nx + (rel.x / CELL_M) as usize;
+            if m.fine_block[c] != u32::MAX {
+                in_blocks += 1;
+                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                let (fx, fy) = (
+                    ((rel.x % CELL_M) * 4.0) as usize,
+                    ((rel.y % CELL_M) * 4.0) as usize,
+                );
+                sure +=
+                    usize::from(m.fine[m.fine_block[c] as usize * FINE * FINE + fy * FINE + fx] != UNSURE);
+            }
+        };
+        let mut y = lo.y - 3.0;
+        while y < hi.y + 3.0 {
+            let mut x = lo.x - 3.0;
+            while x < hi.x + 3.0 {
+                check(V2::new(x, y));
+                x += 0.37;
+            }
+            y += 1.13;
+        }
+        for _ in 0..200_000 {
+            check(V2::new(
+                rng.random_range(lo.x..hi.x),
+                rng.random_range(lo.y..hi.y),
+            ));
+        }
+        assert_eq!(kinds.len(), 5, "every kind met: {kinds:?}");
+        // Most points near roads are answered by the raster (the point of it).
+        assert!(sure * 20 > in_blocks * 17, "{sure} of {in_blocks} sure");
     }
 
     #[test]
