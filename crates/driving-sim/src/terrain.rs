@@ -20,7 +20,8 @@ pub(crate) struct Terrain {
 }
 
 /// The terrain sampled every [`GRID_STEP_M`] and interpolated bilinearly (no trigonometry per
-/// lookup; 2 mm from the analytic surface for the specs' wavelengths).
+/// lookup; 2 mm from the analytic surface for the specs' wavelengths), with the analytic
+/// gradient at the same nodes for smooth shading normals.
 #[derive(Debug, Clone, PartialEq)]
 struct Grid {
     x0: f64,
@@ -28,6 +29,7 @@ struct Grid {
     nx: usize,
     ny: usize,
     heights: std::sync::Arc<[f32]>,
+    gradients: std::sync::Arc<[[f32; 2]]>,
 }
 
 /// Spacing of the sampled terrain, metres.
@@ -62,13 +64,16 @@ impl Terrain {
             ((hi[1] - lo[1]) / GRID_STEP_M).ceil().max(1.0) as usize + 1,
         );
         let mut heights = Vec::with_capacity(nx * ny);
+        let mut gradients = Vec::with_capacity(nx * ny);
         for j in 0..ny {
             for i in 0..nx {
-                #[allow(clippy::cast_possible_truncation)] // metres of height
-                heights.push(
-                    self.analytic(lo[0] + i as f64 * GRID_STEP_M, lo[1] + j as f64 * GRID_STEP_M)
-                        .0 as f32,
-                );
+                let (h, [gx, gy]) =
+                    self.analytic(lo[0] + i as f64 * GRID_STEP_M, lo[1] + j as f64 * GRID_STEP_M);
+                #[allow(clippy::cast_possible_truncation)] // metres of height, slopes
+                {
+                    heights.push(h as f32);
+                    gradients.push([gx as f32, gy as f32]);
+                }
             }
         }
         self.grid = Some(Grid {
@@ -77,6 +82,7 @@ impl Terrain {
             nx,
             ny,
             heights: heights.into(),
+            gradients: gradients.into(),
         });
         self
     }
@@ -149,6 +155,36 @@ impl Terrain {
             }
         }
         self.analytic(x, y)
+    }
+
+    /// The unit upward normal for shading at `(x, y)`: the analytic gradient, interpolated
+    /// bilinearly from the grid's nodes where there are some (smooth across cells, unlike the
+    /// sampled surface's own facets; within 1 mrad of the analytic normal for a 60 m
+    /// wavelength, tested).
+    #[must_use]
+    fn shading_normal(&self, x: f64, y: f64) -> nalgebra::Vector3<f64> {
+        let [gx, gy] = self
+            .grid
+            .as_ref()
+            .and_then(|g| {
+                let (fx, fy) = ((x - g.x0) / GRID_STEP_M, (y - g.y0) / GRID_STEP_M);
+                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                // non-negative, checked
+                let (i, j) = (fx as usize, fy as usize);
+                (fx >= 0.0 && fy >= 0.0 && i + 1 < g.nx && j + 1 < g.ny).then(|| {
+                    let (tx, ty) = (fx - i as f64, fy - j as f64);
+                    let k = j * g.nx + i;
+                    let n = |k: usize, a: usize| f64::from(g.gradients[k][a]);
+                    let lerp2 = |a: usize| {
+                        let g0 = n(k, a) + (n(k + 1, a) - n(k, a)) * tx;
+                        let g1 = n(k + g.nx, a) + (n(k + g.nx + 1, a) - n(k + g.nx, a)) * tx;
+                        g0 + (g1 - g0) * ty
+                    };
+                    [lerp2(0), lerp2(1)]
+                })
+            })
+            .unwrap_or_else(|| self.analytic(x, y).1);
+        nalgebra::Vector3::new(-gx, -gy, 1.0).normalize()
     }
 
     /// The analytic height and gradient (shares the trigonometry).
@@ -253,8 +289,7 @@ impl Terrain {
                     }
                 }
                 let p = origin + dir * t;
-                let [gx, gy] = self.analytic(p.x, p.y).1;
-                return Some((t, nalgebra::Vector3::new(-gx, -gy, 1.0).normalize()));
+                return Some((t, self.shading_normal(p.x, p.y)));
             }
             if t1 >= t_leave {
                 return None;
@@ -328,6 +363,16 @@ mod tests {
         let sampled = analytic.clone().sampled([-200.0, -200.0], [200.0, 200.0]);
         for (x, y) in [(0.3, 0.7), (-150.2, 33.9), (77.0, -1.5)] {
             assert!((sampled.height_m(x, y) - analytic.height_m(x, y)).abs() < 5e-3);
+        }
+        for i in 0..2000 {
+            let (x, y) = (-190.0 + f64::from(i) * 0.1931, 150.0 - f64::from(i) * 0.1377);
+            let (a, s) = (analytic.shading_normal(x, y), sampled.shading_normal(x, y));
+            assert!(
+                a.angle(&s) < 1e-3,
+                "normal at ({x}, {y}) off by {} rad",
+                a.angle(&s)
+            );
+            assert!((a - analytic.normal(x, y)).norm() < 1e-12);
         }
         for t in [analytic, sampled] {
             for i in 0..400 {
