@@ -32,6 +32,10 @@ tasks:
                         every parser's cargo-fuzz target (fuzz/) for N s each (default 60);
                         needs nightly, installs cargo-fuzz; failing inputs are kept in
                         fuzz/regressions/ and replayed by `cargo test`
+  expert [--town T] [--seeds N]
+                        the expert drives every evaluation route of a town (default town10, the
+                        held-out test town) under N traffic seeds (default 5); fails unless each
+                        seed's mean RC ≥ 95 % and DS ≥ 90 % (issue 4's target)
   ci                    run what CI runs (.ci/run)
 ";
 
@@ -44,6 +48,7 @@ fn main() -> anyhow::Result<()> {
         Some("interop") => interop(&root),
         Some("bench") => bench::run_bench(&root, &args[1..]),
         Some("fuzz") => fuzz::run(&root, &args[1..]),
+        Some("expert") => expert(&root, &args[1..]),
         Some("ci") => run(Command::new("bash").arg(root.join(".ci/run")).current_dir(&root)),
         Some("-h" | "--help") | None => {
             #[allow(clippy::print_stdout)]
@@ -133,6 +138,90 @@ fn interop(root: &Path) -> anyhow::Result<()> {
     run(Command::new(&python)
         .arg(root.join("crates/dataset-mcap/peers/check_mcap.py"))
         .arg(out.join("expected.json")))
+}
+
+/// The expert's closed-loop scores on a town's evaluation routes, per traffic seed, against
+/// the leaderboard targets.
+fn expert(root: &Path, rest: &[String]) -> anyhow::Result<()> {
+    let (mut town, mut seeds) = ("town10".to_owned(), 5u64);
+    for pair in rest.chunks(2) {
+        let [flag, value] = pair else {
+            bail!("expert: `{}` needs a value", pair[0]);
+        };
+        match flag.as_str() {
+            "--town" => town.clone_from(value),
+            "--seeds" => seeds = value.parse().with_context(|| format!("--seeds {value}"))?,
+            other => bail!("expert: unknown argument `{other}`"),
+        }
+    }
+    let ssil = build_ssil(root)?;
+    let out = root.join("target/expert").join(&town);
+    let mut table = format!(
+        "The expert on every evaluation route of {town}, per traffic seed (targets RC ≥ 95 %, DS ≥ 90 %)\n\n\
+         | seed | routes | RC % | DS % | infractions |\n|---|---|---|---|---|\n"
+    );
+    let mut failed = Vec::new();
+    for seed in 1..=seeds {
+        let dir = out.join(format!("seed{seed}"));
+        let o = Command::new(&ssil)
+            .args([
+                "drive",
+                "--model",
+                "expert",
+                "--town",
+                &town,
+                "--routes",
+                "1000",
+                "--max-seconds",
+                "600",
+            ])
+            .args(["--seed", &seed.to_string()])
+            .arg("--out")
+            .arg(&dir)
+            .output()
+            .context("ssil drive")?;
+        if !o.status.success() {
+            bail!(
+                "ssil drive --model expert --seed {seed} failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
+        let path = dir.join("scores.json");
+        let text =
+            std::fs::read_to_string(&path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+        let num = |k: &str| {
+            v[k].as_f64()
+                .with_context(|| format!("{}: no number `{k}`", path.display()))
+        };
+        let (rc, ds) = (num("route_completion_pct")?, num("driving_score_pct")?);
+        let routes = v["routes"]
+            .as_array()
+            .with_context(|| format!("{}: no `routes`", path.display()))?;
+        let infractions: usize = routes
+            .iter()
+            .map(|r| r["infractions"].as_array().map_or(0, Vec::len))
+            .sum();
+        table.push_str(&format!(
+            "| {seed} | {} | {rc:.1} | {ds:.1} | {infractions} |\n",
+            routes.len()
+        ));
+        if rc < 95.0 || ds < 90.0 {
+            failed.push(format!(
+                "seed {seed}: RC {rc:.1} %, DS {ds:.1} % (see {})",
+                path.display()
+            ));
+        }
+    }
+    #[allow(clippy::print_stdout)]
+    {
+        print!("{table}");
+    }
+    if !failed.is_empty() {
+        bail!("the expert misses its targets on {town}: {}", failed.join("; "));
+    }
+    Ok(())
 }
 
 /// Real-data checks: each one that finds its data runs, the others say what they skipped.
