@@ -39,6 +39,7 @@
 mod attention;
 mod caca;
 mod error;
+pub mod gemm;
 pub mod instruction;
 mod linear;
 pub mod ops;

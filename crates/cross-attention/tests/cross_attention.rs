@@ -306,6 +306,40 @@ fn attention_gradients_match_finite_differences_and_candle() {
     assert_eq!(w.dims(), &[2, 2, 3, 5]);
 }
 
+/// At the benchmark's sizes in f32 (faer's blocked kernels, strided heads of width 64): the
+/// same output and gradients as candle's composite ops.
+#[test]
+fn attention_at_training_sizes_matches_candle() {
+    let (b, n, m, w, heads) = (3, 64, 40, 256, 4);
+    let vars: Vec<Var> = [(n, 95), (m, 96), (m, 97)]
+        .iter()
+        .map(|&(t, seed)| Var::from_tensor(&random(&[b, t, w], seed, DType::F32)).unwrap())
+        .collect();
+    let [q, k, v] = [0, 1, 2].map(|i| vars[i].as_tensor().clone());
+    let ours = ops::multi_head_attention(&q, &k, &v, heads).unwrap().0;
+    let reference = attention_reference(&q, &k, &v, heads);
+    let to_vec = |t: &Tensor| -> Vec<f64> {
+        t.to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    assert_close(&to_vec(&ours), &to_vec(&reference), 1e-5, "forward");
+    let (g_ours, g_ref) = (
+        weighted_sum(&ours, 98).backward().unwrap(),
+        weighted_sum(&reference, 98).backward().unwrap(),
+    );
+    for (var, what) in vars.iter().zip(["dq", "dk", "dv"]) {
+        let (a, r) = (
+            g_ours.get(var.as_tensor()).unwrap(),
+            g_ref.get(var.as_tensor()).unwrap(),
+        );
+        assert_close(&to_vec(a), &to_vec(r), 1e-4, what);
+    }
+}
+
 // ---------------------------------------------------------------- modules
 
 fn tokens(seed: u64) -> Tensor {

@@ -30,9 +30,9 @@
 //! The op is one graph node: candle's backprop allocates and accumulates a gradient buffer per
 //! node, so fusing bias and ReLU into the convolution also saves two full passes per layer.
 
-use crate::gemm::{Field, RowMajor, Threads, matmul_into};
 use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Storage, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
+use cross_attention::gemm::{Field, RowMajor, Threads, matmul_into};
 use cross_attention::ops::Real;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

@@ -29,7 +29,6 @@
 pub mod checkpoint;
 pub mod conv;
 mod error;
-mod gemm;
 mod image;
 mod model;
 mod net;

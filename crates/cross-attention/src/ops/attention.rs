@@ -1,158 +1,160 @@
-//! Multi-head scaled dot-product attention as one graph node with its own backward.
+//! Multi-head scaled dot-product attention as one graph node with its own backward, fused per
+//! sample.
 //!
 //! Inputs are the projections in token layout, `q` `(batch, queries, heads·head_dim)` and
 //! `k`, `v` `(batch, keys, heads·head_dim)`; the output is in the same layout, ready for the
-//! output projection. Heads are split by one parallel pass per tensor, the score and value
-//! products run through candle's batched matmul on detached tensors, the softmax is this
-//! crate's kernel, and the head merge is the op's output copy. The backward reuses the saved
-//! per-head tensors and attention weights: `dV = Pᵀ·dO`, `dP = dO·Vᵀ`,
-//! `dS = scale · P ⊙ (dP − Σ dP ⊙ P)`, `dQ = dS·K`, `dK = dSᵀ·Q`.
+//! output projection. One parallel task per sample runs every head of it: the scores
+//! `S = Q_h K_hᵀ` into the sample's block of the attention weights, the softmax in place, and
+//! `O_h = P V_h` straight into the head's columns of the output. Heads are strided views of
+//! the token-major tensors ([`crate::gemm::RowMajor::with_stride`]), so nothing is permuted or
+//! copied, and each product is one small single-threaded faer call on data that stays in
+//! cache (candle's batched matmul instead zeroes a new tensor per product and runs each of the
+//! `batch · heads` small products over the thread pool). The backward reuses the saved
+//! weights per sample: `dV_h = Pᵀ dO_h`, `dP = dO_h V_hᵀ`, `dS = scale · P ⊙ (dP − Σ dP ⊙ P)`,
+//! `dQ_h = dS K_h`, `dK_h = dSᵀ Q_h`, each written into its head's columns.
 
 use std::sync::Mutex;
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernel::{self, dispatch_float};
-use super::softmax::{softmax_backward, softmax_forward};
+use super::kernel::{self, Real, dispatch_float};
+use super::softmax::{softmax_backward_in_place, softmax_rows_in_place};
+use crate::gemm::{Field, RowMajor, Threads, matmul_into, matmul_into_strided};
 
-/// `(b, n, h·d)` ↔ `(b, h, n, d)` in one parallel pass.
+/// The sizes of one attention call.
 #[derive(Debug, Clone, Copy)]
-struct HeadsOp {
+struct Dims {
+    batch: usize,
+    queries: usize,
+    keys: usize,
     heads: usize,
-    split: bool,
+    head_dim: usize,
 }
 
-fn permute_heads<T: Copy + Send + Sync + Default>(
-    x: &[T],
-    (_, n, h, d): (usize, usize, usize, usize),
-    split: bool,
-) -> Vec<T> {
-    let mut out = vec![T::default(); x.len()];
-    let per_batch = n * h * d;
-    if per_batch == 0 {
-        return out;
+impl Dims {
+    fn width(self) -> usize {
+        self.heads * self.head_dim
     }
-    out.par_chunks_mut(per_batch)
-        .zip(x.par_chunks(per_batch))
-        .for_each(|(o, x)| {
-            for t in 0..n {
-                for hh in 0..h {
-                    let token = (t * h + hh) * d;
-                    let head = (hh * n + t) * d;
-                    if split {
-                        o[head..head + d].copy_from_slice(&x[token..token + d]);
-                    } else {
-                        o[token..token + d].copy_from_slice(&x[head..head + d]);
-                    }
-                }
+}
+
+/// Head `hh` of one sample's token-major `(tokens, heads·d)` block, as a `(tokens, d)` view.
+fn head<T>(block: &[T], tokens: usize, dims: Dims, hh: usize) -> RowMajor<'_, T> {
+    RowMajor::with_stride(&block[hh * dims.head_dim..], tokens, dims.head_dim, dims.width())
+}
+
+/// The output `(b, n, h·d)` and the weights `(b, h, n, m)`.
+fn forward_kernel<T: Real + Field>(q: &[T], k: &[T], v: &[T], dims: Dims, scale: f64) -> (Vec<T>, Vec<T>) {
+    let Dims {
+        batch,
+        queries: n,
+        keys: m,
+        heads,
+        head_dim: d,
+    } = dims;
+    let w = dims.width();
+    let mut out = vec![T::zero(); batch * n * w];
+    let mut p = vec![T::zero(); batch * heads * n * m];
+    if batch * n * m * w == 0 {
+        return (out, p);
+    }
+    out.par_chunks_mut(n * w)
+        .zip(p.par_chunks_mut(heads * n * m))
+        .enumerate()
+        .for_each(|(bi, (o, pb))| {
+            let qb = &q[bi * n * w..(bi + 1) * n * w];
+            let kb = &k[bi * m * w..(bi + 1) * m * w];
+            let vb = &v[bi * m * w..(bi + 1) * m * w];
+            for (hh, s) in pb.chunks_exact_mut(n * m).enumerate() {
+                matmul_into(
+                    s,
+                    head(qb, n, dims, hh),
+                    head(kb, m, dims, hh).t(),
+                    false,
+                    Threads::One,
+                );
+                softmax_rows_in_place(s, m, scale);
+                matmul_into_strided(
+                    &mut o[hh * d..],
+                    w,
+                    RowMajor::new(s, n, m),
+                    head(vb, m, dims, hh),
+                    false,
+                    Threads::One,
+                );
             }
         });
-    out
+    (out, p)
 }
 
-impl CustomOp1 for HeadsOp {
-    fn name(&self) -> &'static str {
-        "ssil-heads"
+/// `(dq, dk, dv)` in the inputs' token layouts.
+fn backward_kernel<T: Real + Field>(
+    (q, k, v): (&[T], &[T], &[T]),
+    p: &[T],
+    d_o: &[T],
+    dims: Dims,
+    scale: f64,
+) -> (Vec<T>, Vec<T>, Vec<T>) {
+    let Dims {
+        batch,
+        queries: n,
+        keys: m,
+        heads,
+        head_dim: d,
+    } = dims;
+    let w = dims.width();
+    let mut dq = vec![T::zero(); batch * n * w];
+    let mut dk = vec![T::zero(); batch * m * w];
+    let mut dv = vec![T::zero(); batch * m * w];
+    if batch * n * m * w == 0 {
+        return (dq, dk, dv);
     }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let name = self.name();
-        let (dims, shape) = match (self.split, l.dims()) {
-            (true, &[b, n, hd]) => {
-                let d = hd / self.heads;
-                ((b, n, self.heads, d), Shape::from((b, self.heads, n, d)))
+    dq.par_chunks_mut(n * w)
+        .zip(dk.par_chunks_mut(m * w))
+        .zip(dv.par_chunks_mut(m * w))
+        .enumerate()
+        .for_each(|(bi, ((dqb, dkb), dvb))| {
+            let qb = &q[bi * n * w..(bi + 1) * n * w];
+            let kb = &k[bi * m * w..(bi + 1) * m * w];
+            let vb = &v[bi * m * w..(bi + 1) * m * w];
+            let dob = &d_o[bi * n * w..(bi + 1) * n * w];
+            let mut ds = vec![T::zero(); n * m];
+            for hh in 0..heads {
+                let ph = &p[(bi * heads + hh) * n * m..(bi * heads + hh + 1) * n * m];
+                let pm = RowMajor::new(ph, n, m);
+                let doh = head(dob, n, dims, hh);
+                matmul_into_strided(&mut dvb[hh * d..], w, pm.t(), doh, false, Threads::One);
+                matmul_into(&mut ds, doh, head(vb, m, dims, hh).t(), false, Threads::One);
+                softmax_backward_in_place(&mut ds, ph, m, scale);
+                let dsm = RowMajor::new(&ds, n, m);
+                matmul_into_strided(
+                    &mut dqb[hh * d..],
+                    w,
+                    dsm,
+                    head(kb, m, dims, hh),
+                    false,
+                    Threads::One,
+                );
+                matmul_into_strided(
+                    &mut dkb[hh * d..],
+                    w,
+                    dsm.t(),
+                    head(qb, n, dims, hh),
+                    false,
+                    Threads::One,
+                );
             }
-            (false, &[b, h, n, d]) => ((b, n, h, d), Shape::from((b, n, h * d))),
-            (_, dims) => candle_core::bail!("{name}: unexpected shape {dims:?}"),
-        };
-        dispatch_float!(name, s, T => {
-            let x = kernel::contiguous::<T>(name, s, l)?;
-            Ok((T::to_cpu_storage_owned(permute_heads(x, dims, self.split)), shape))
-        })
-    }
-}
-
-fn split(t: &Tensor, heads: usize) -> candle_core::Result<Tensor> {
-    t.detach()
-        .contiguous()?
-        .apply_op1_no_bwd(&HeadsOp { heads, split: true })
-}
-
-fn merge(t: &Tensor) -> candle_core::Result<Tensor> {
-    t.contiguous()?.apply_op1_no_bwd(&HeadsOp {
-        heads: 0,
-        split: false,
-    })
-}
-
-struct Saved {
-    q: Tensor,
-    k: Tensor,
-    v: Tensor,
-    p: Tensor,
+        });
+    (dq, dk, dv)
 }
 
 struct AttentionOp {
-    /// The per-head output `(b, h, n, d)`, taken by the forward (which merges the heads).
-    output: Mutex<Option<Tensor>>,
-    saved: Saved,
+    /// The output `(b, n, h·d)`, computed before the op is applied and taken by its forward.
+    output: Mutex<Option<(CpuStorage, Shape)>>,
+    /// The attention weights `(b, h, n, m)`.
+    p: Tensor,
+    dims: Dims,
     scale: f64,
-}
-
-/// Softmax over the last dimension of a detached tensor, without a graph node.
-#[derive(Debug, Clone, Copy)]
-struct SoftmaxNoGrad {
-    scale: f64,
-}
-
-impl CustomOp1 for SoftmaxNoGrad {
-    fn name(&self) -> &'static str {
-        "ssil-softmax-nograd"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let name = self.name();
-        let n = l.dims().last().copied().unwrap_or(0);
-        if n == 0 {
-            candle_core::bail!("{name}: empty last dimension");
-        }
-        dispatch_float!(name, s, T => {
-            let x = kernel::contiguous::<T>(name, s, l)?;
-            Ok((T::to_cpu_storage_owned(softmax_forward(x, n, self.scale)), l.shape().clone()))
-        })
-    }
-}
-
-/// `scale · p ⊙ (dp − Σ dp ⊙ p)` without a graph node.
-#[derive(Debug, Clone, Copy)]
-struct SoftmaxBwdNoGrad {
-    scale: f64,
-}
-
-impl candle_core::CustomOp2 for SoftmaxBwdNoGrad {
-    fn name(&self) -> &'static str {
-        "ssil-softmax-bwd-nograd"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let name = self.name();
-        let n = l1.dims().last().copied().unwrap_or(0);
-        if n == 0 {
-            candle_core::bail!("{name}: empty last dimension");
-        }
-        dispatch_float!(name, s1, T => {
-            let dp = kernel::contiguous::<T>(name, s1, l1)?;
-            let p = kernel::contiguous::<T>(name, s2, l2)?;
-            Ok((T::to_cpu_storage_owned(softmax_backward(dp, p, n, self.scale)), l1.shape().clone()))
-        })
-    }
 }
 
 impl CustomOp3 for AttentionOp {
@@ -162,7 +164,7 @@ impl CustomOp3 for AttentionOp {
 
     fn cpu_fwd(
         &self,
-        s1: &CpuStorage,
+        _s1: &CpuStorage,
         _l1: &Layout,
         _s2: &CpuStorage,
         _l2: &Layout,
@@ -175,40 +177,53 @@ impl CustomOp3 for AttentionOp {
             .lock()
             .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))?
             .take();
-        let Some(out) = out else {
-            candle_core::bail!("{name}: forward run twice");
-        };
-        let (b, h, n, d) = out.dims4()?;
-        let (os, ol) = out.storage_and_layout();
-        let Storage::Cpu(os) = &*os else {
-            candle_core::bail!("{name}: CPU only");
-        };
-        dispatch_float!(name, s1, T => {
-            let o = kernel::contiguous::<T>(name, os, ol)?;
-            Ok((
-                T::to_cpu_storage_owned(permute_heads(o, (b, n, h, d), false)),
-                Shape::from((b, n, h * d)),
-            ))
-        })
+        out.ok_or_else(|| candle_core::Error::Msg(format!("{name}: forward run twice")))
     }
 
     fn bwd(
         &self,
-        _q: &Tensor,
-        _k: &Tensor,
-        _v: &Tensor,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let Saved { q, k, v, p } = &self.saved;
-        let heads = q.dim(1)?;
-        let d_o = split(grad, heads)?;
-        let dv = p.t()?.matmul(&d_o)?;
-        let dp = d_o.matmul(&v.t()?)?;
-        let ds = dp.apply_op2_no_bwd(p, &SoftmaxBwdNoGrad { scale: self.scale })?;
-        let dq = ds.matmul(k)?;
-        let dk = ds.t()?.matmul(q)?;
-        Ok((Some(merge(&dq)?), Some(merge(&dk)?), Some(merge(&dv)?)))
+        let name = self.name();
+        let (q, k, v) = (
+            q.detach().contiguous()?,
+            k.detach().contiguous()?,
+            v.detach().contiguous()?,
+        );
+        let grad = grad.detach().contiguous()?;
+        let (qs, ql) = q.storage_and_layout();
+        let (ks, kl) = k.storage_and_layout();
+        let (vs, vl) = v.storage_and_layout();
+        let (gs, gl) = grad.storage_and_layout();
+        let (ps, pl) = self.p.storage_and_layout();
+        let (Storage::Cpu(qs), Storage::Cpu(ks), Storage::Cpu(vs), Storage::Cpu(gs), Storage::Cpu(ps)) =
+            (&*qs, &*ks, &*vs, &*gs, &*ps)
+        else {
+            candle_core::bail!("{name}: CPU only");
+        };
+        let device = q.device();
+        dispatch_float!(name, qs, T => {
+            let (dq, dk, dv) = backward_kernel::<T>(
+                (
+                    kernel::contiguous(name, qs, ql)?,
+                    kernel::contiguous(name, ks, kl)?,
+                    kernel::contiguous(name, vs, vl)?,
+                ),
+                kernel::contiguous(name, ps, pl)?,
+                kernel::contiguous(name, gs, gl)?,
+                self.dims,
+                self.scale,
+            );
+            Ok((
+                Some(Tensor::from_vec(dq, q.shape(), device)?),
+                Some(Tensor::from_vec(dk, k.shape(), device)?),
+                Some(Tensor::from_vec(dv, v.shape(), device)?),
+            ))
+        })
     }
 }
 
@@ -226,8 +241,8 @@ pub fn multi_head_attention(
     v: &Tensor,
     heads: usize,
 ) -> candle_core::Result<(Tensor, Tensor)> {
-    let (b, _, width) = q.dims3()?;
-    let (bk, _, wk) = k.dims3()?;
+    let (b, n, width) = q.dims3()?;
+    let (bk, m, wk) = k.dims3()?;
     if heads == 0 || !width.is_multiple_of(heads) || bk != b || wk != width || v.dims() != k.dims() {
         candle_core::bail!(
             "attention: q {:?}, k {:?}, v {:?}, {heads} heads",
@@ -236,20 +251,42 @@ pub fn multi_head_attention(
             v.dims()
         );
     }
-    let scale = 1.0 / ((width / heads) as f64).sqrt();
-    let qh = split(q, heads)?;
-    let kh = split(k, heads)?;
-    let vh = split(v, heads)?;
-    let p = qh.matmul(&kh.t()?)?.apply_op1_no_bwd(&SoftmaxNoGrad { scale })?;
-    let o = p.matmul(&vh)?;
+    let dims = Dims {
+        batch: b,
+        queries: n,
+        keys: m,
+        heads,
+        head_dim: width / heads,
+    };
+    let scale = 1.0 / (dims.head_dim as f64).sqrt();
+    let name = "ssil-attention";
+    let (qd, kd, vd) = (
+        q.detach().contiguous()?,
+        k.detach().contiguous()?,
+        v.detach().contiguous()?,
+    );
+    let (o, p) = {
+        let (qs, ql) = qd.storage_and_layout();
+        let (ks, kl) = kd.storage_and_layout();
+        let (vs, vl) = vd.storage_and_layout();
+        let (Storage::Cpu(qs), Storage::Cpu(ks), Storage::Cpu(vs)) = (&*qs, &*ks, &*vs) else {
+            candle_core::bail!("{name}: CPU only");
+        };
+        dispatch_float!(name, qs, T => {
+            let (o, p) = forward_kernel::<T>(
+                kernel::contiguous(name, qs, ql)?,
+                kernel::contiguous(name, ks, kl)?,
+                kernel::contiguous(name, vs, vl)?,
+                dims,
+                scale,
+            );
+            (T::to_cpu_storage_owned(o), Tensor::from_vec(p, (b, heads, n, m), q.device())?)
+        })
+    };
     let op = AttentionOp {
-        output: Mutex::new(Some(o)),
-        saved: Saved {
-            q: qh,
-            k: kh,
-            v: vh,
-            p: p.clone(),
-        },
+        output: Mutex::new(Some((o, Shape::from((b, n, width))))),
+        p: p.clone(),
+        dims,
         scale,
     };
     let out = q.apply_op3(k, v, op)?;

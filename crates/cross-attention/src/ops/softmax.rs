@@ -19,54 +19,54 @@ struct SoftmaxBwdOp {
 }
 
 pub(crate) fn softmax_forward<T: Real>(x: &[T], n: usize, scale: f64) -> Vec<T> {
-    let s = T::from_f64(scale);
-    let mut out = vec![T::zero(); x.len()];
+    let mut out = x.to_vec();
     out.par_chunks_mut(n * ROW_BLOCK)
-        .zip(x.par_chunks(n * ROW_BLOCK))
-        .for_each(|(o, xs)| {
-            for (orow, xrow) in o.chunks_exact_mut(n).zip(xs.chunks_exact(n)) {
-                let mut max = T::neg_infinity();
-                for &v in xrow {
-                    if v > max {
-                        max = v;
-                    }
-                }
-                let mut sum = T::zero();
-                for (o, &v) in orow.iter_mut().zip(xrow) {
-                    let e = ((v - max) * s).exp_();
-                    *o = e;
-                    sum += e;
-                }
-                let inv = T::one() / sum;
-                for o in orow.iter_mut() {
-                    *o *= inv;
-                }
-            }
-        });
+        .for_each(|o| softmax_rows_in_place(o, n, scale));
     out
 }
 
-pub(crate) fn softmax_backward<T: Real>(dy: &[T], y: &[T], n: usize, scale: f64) -> Vec<T> {
+/// `softmax(scale · row)` of every `n`-wide row of `x`, in place (one thread).
+pub(crate) fn softmax_rows_in_place<T: Real>(x: &mut [T], n: usize, scale: f64) {
     let s = T::from_f64(scale);
-    let mut out = vec![T::zero(); y.len()];
-    out.par_chunks_mut(n * ROW_BLOCK)
-        .zip(dy.par_chunks(n * ROW_BLOCK))
-        .zip(y.par_chunks(n * ROW_BLOCK))
-        .for_each(|((o, dys), ys)| {
-            for ((orow, dyrow), yrow) in o
-                .chunks_exact_mut(n)
-                .zip(dys.chunks_exact(n))
-                .zip(ys.chunks_exact(n))
-            {
-                let mut dot = T::zero();
-                for (&g, &p) in dyrow.iter().zip(yrow) {
-                    dot += g * p;
-                }
-                for ((o, &g), &p) in orow.iter_mut().zip(dyrow).zip(yrow) {
-                    *o = s * p * (g - dot);
-                }
+    for row in x.chunks_exact_mut(n) {
+        let mut max = T::neg_infinity();
+        for &v in row.iter() {
+            if v > max {
+                max = v;
             }
-        });
+        }
+        let mut sum = T::zero();
+        for v in row.iter_mut() {
+            let e = ((*v - max) * s).exp_();
+            *v = e;
+            sum += e;
+        }
+        let inv = T::one() / sum;
+        for v in row.iter_mut() {
+            *v *= inv;
+        }
+    }
+}
+
+/// `dy ← scale · y ⊙ (dy − Σ dy ⊙ y)` for every `n`-wide row, in place (one thread).
+pub(crate) fn softmax_backward_in_place<T: Real>(dy: &mut [T], y: &[T], n: usize, scale: f64) {
+    let s = T::from_f64(scale);
+    for (drow, yrow) in dy.chunks_exact_mut(n).zip(y.chunks_exact(n)) {
+        let mut dot = T::zero();
+        for (&g, &p) in drow.iter().zip(yrow) {
+            dot += g * p;
+        }
+        for (g, &p) in drow.iter_mut().zip(yrow) {
+            *g = s * p * (*g - dot);
+        }
+    }
+}
+
+pub(crate) fn softmax_backward<T: Real>(dy: &[T], y: &[T], n: usize, scale: f64) -> Vec<T> {
+    let mut out = dy.to_vec();
+    out.par_chunks_mut(n * ROW_BLOCK)
+        .zip(y.par_chunks(n * ROW_BLOCK))
+        .for_each(|(o, ys)| softmax_backward_in_place(o, ys, n, scale));
     out
 }
 
