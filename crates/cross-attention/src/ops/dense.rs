@@ -1,29 +1,59 @@
 //! A dense layer `act(x Wᵀ + b)` as one graph node with its own backward.
 //!
-//! The matmul runs through candle (its `gemm`) on detached tensors; the op's forward only adds
-//! the bias and applies the ReLU while copying the product out, and its backward computes
-//! `dx = dY·W`, `dW = dYᵀ·x` and `db = Σ dY` directly. Compared with composing candle's reshape,
-//! matmul, broadcast-add and ReLU, this saves the per-node gradient buffers candle's backprop
-//! allocates and accumulates for every intermediate tensor.
-
-use std::sync::Mutex;
+//! The forward fills the output rows with the bias and accumulates `x Wᵀ` onto them with one
+//! faer product ([`crate::gemm`]), then clamps in place for the ReLU: one output buffer, no
+//! zeroed product tensor and no copy. The backward computes `dx = dY·W`, `dW = dYᵀ·x` (faer,
+//! into the returned buffers) and `db = Σ dY` directly. Compared with composing candle's
+//! reshape, matmul, broadcast-add and ReLU, this saves the per-node gradient buffers candle's
+//! backprop allocates and accumulates for every intermediate tensor.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
+use rayon::prelude::*;
 
 use super::bias_act::bias_act_backward;
-use super::kernel::{Real, dispatch_float};
+use super::kernel::{self, ROW_BLOCK, Real, dispatch_float};
+use crate::gemm::{Field, RowMajor, Threads, matmul_into};
 
 struct DenseOp {
-    /// `x Wᵀ` computed before the op is applied, taken by the forward.
-    product: Mutex<Option<Tensor>>,
     out_shape: Shape,
     relu: bool,
 }
 
-fn epilogue<T: Real>(p: &[T], b: &[T], relu: bool) -> Vec<T> {
-    let mut out = p.to_vec();
-    super::bias_act_in_place(&mut out, b, relu);
-    out
+/// The pool's threads for one large product.
+fn pool() -> Threads {
+    Threads::Pool(rayon::current_num_threads())
+}
+
+/// `act(x Wᵀ + b)` for `x` `(rows, in)`, `w` `(out, in)`.
+fn forward<T: Real + Field>(x: &[T], w: &[T], b: &[T], relu: bool) -> Vec<T> {
+    let (out_dim, in_dim) = (b.len(), w.len() / b.len().max(1));
+    let rows = x.len() / in_dim.max(1);
+    let mut y = vec![T::zero(); rows * out_dim];
+    if out_dim == 0 {
+        return y;
+    }
+    y.par_chunks_mut(out_dim * ROW_BLOCK).for_each(|ys| {
+        for row in ys.chunks_exact_mut(out_dim) {
+            row.copy_from_slice(b);
+        }
+    });
+    matmul_into(
+        &mut y,
+        RowMajor::new(x, rows, in_dim),
+        RowMajor::new(w, out_dim, in_dim).t(),
+        true,
+        pool(),
+    );
+    if relu {
+        y.par_chunks_mut(out_dim * ROW_BLOCK).for_each(|ys| {
+            for v in ys {
+                if *v < T::zero() {
+                    *v = T::zero();
+                }
+            }
+        });
+    }
+    y
 }
 
 impl CustomOp3 for DenseOp {
@@ -33,30 +63,19 @@ impl CustomOp3 for DenseOp {
 
     fn cpu_fwd(
         &self,
-        _s1: &CpuStorage,
-        _l1: &Layout,
-        _s2: &CpuStorage,
-        _l2: &Layout,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let name = self.name();
-        let product = self
-            .product
-            .lock()
-            .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))?
-            .take();
-        let Some(product) = product else {
-            candle_core::bail!("{name}: forward run twice");
-        };
-        let (ps, pl) = product.storage_and_layout();
-        let Storage::Cpu(ps) = &*ps else {
-            candle_core::bail!("{name}: CPU only");
-        };
-        dispatch_float!(name, s3, T => {
-            let p = super::kernel::contiguous::<T>(name, ps, pl)?;
-            let b = super::kernel::contiguous::<T>(name, s3, l3)?;
-            Ok((T::to_cpu_storage_owned(epilogue(p, b, self.relu)), self.out_shape.clone()))
+        dispatch_float!(name, s1, T => {
+            let x = kernel::contiguous::<T>(name, s1, l1)?;
+            let w = kernel::contiguous::<T>(name, s2, l2)?;
+            let b = kernel::contiguous::<T>(name, s3, l3)?;
+            Ok((T::to_cpu_storage_owned(forward(x, w, b, self.relu)), self.out_shape.clone()))
         })
     }
 
@@ -68,18 +87,37 @@ impl CustomOp3 for DenseOp {
         res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let name = self.name();
         let (out_dim, in_dim) = w.dims2()?;
         let rows = x.elem_count() / in_dim.max(1);
         let (g, db) = bias_act_backward(&grad.detach(), &res.detach(), self.relu)?;
-        let g = g.reshape((rows, out_dim))?;
-        let x2 = x.detach().reshape((rows, in_dim))?;
-        let dx = if x.track_op() {
-            Some(g.matmul(&w.detach())?.reshape(x.shape())?)
-        } else {
-            None
+        let (g, x2, w2) = (
+            g.contiguous()?,
+            x.detach().contiguous()?,
+            w.detach().contiguous()?,
+        );
+        let (gs, gl) = g.storage_and_layout();
+        let (xs, xl) = x2.storage_and_layout();
+        let (ws, wl) = w2.storage_and_layout();
+        let (Storage::Cpu(gs), Storage::Cpu(xs), Storage::Cpu(ws)) = (&*gs, &*xs, &*ws) else {
+            candle_core::bail!("{name}: CPU only");
         };
-        let dw = g.t()?.matmul(&x2)?;
-        Ok((dx, Some(dw), Some(db)))
+        let device = x.device();
+        dispatch_float!(name, gs, T => {
+            let g = RowMajor::new(kernel::contiguous::<T>(name, gs, gl)?, rows, out_dim);
+            let xm = RowMajor::new(kernel::contiguous::<T>(name, xs, xl)?, rows, in_dim);
+            let dx = if x.track_op() {
+                let mut dx = vec![T::from_f64(0.0); rows * in_dim];
+                let wm = RowMajor::new(kernel::contiguous::<T>(name, ws, wl)?, out_dim, in_dim);
+                matmul_into(&mut dx, g, wm, false, pool());
+                Some(Tensor::from_vec(dx, x.shape(), device)?)
+            } else {
+                None
+            };
+            let mut dw = vec![T::from_f64(0.0); out_dim * in_dim];
+            matmul_into(&mut dw, g.t(), xm, false, pool());
+            Ok((dx, Some(Tensor::from_vec(dw, (out_dim, in_dim), device)?), Some(db)))
+        })
     }
 }
 
@@ -91,23 +129,20 @@ impl CustomOp3 for DenseOp {
 pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
     let (out_dim, in_dim) = w.dims2()?;
     let dims = x.dims();
-    if dims.last() != Some(&in_dim) || b.dims() != [out_dim] {
+    if dims.last() != Some(&in_dim) || b.dims() != [out_dim] || in_dim == 0 {
         candle_core::bail!(
             "dense: input {dims:?}, weight ({out_dim}, {in_dim}), bias {:?}",
             b.dims()
         );
     }
-    let rows = x.elem_count() / in_dim.max(1);
-    let product = x.detach().reshape((rows, in_dim))?.matmul(&w.detach().t()?)?;
     let mut out_dims = dims.to_vec();
     if let Some(last) = out_dims.last_mut() {
         *last = out_dim;
     }
-    x.apply_op3(
+    x.contiguous()?.apply_op3(
         &w.contiguous()?,
         &b.contiguous()?,
         DenseOp {
-            product: Mutex::new(Some(product)),
             out_shape: Shape::from(out_dims),
             relu,
         },
