@@ -1,6 +1,8 @@
 //! Multi-head attention and the pre-norm transformer blocks built on it.
 
-use candle_core::{Module, Tensor};
+#[cfg(test)]
+use candle_core::Module as _;
+use candle_core::Tensor;
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
@@ -84,6 +86,16 @@ impl MultiHeadAttention {
     }
 }
 
+impl MultiHeadAttention {
+    /// The projections' parameters: q, k, v, out (weight, bias each).
+    fn parameters(&self) -> Vec<&Tensor> {
+        [&self.q, &self.k, &self.v, &self.out]
+            .into_iter()
+            .flat_map(Linear::parameters)
+            .collect()
+    }
+}
+
 /// The feed-forward part of a block: `fc2(relu(fc1(x)))`.
 #[derive(Debug, Clone)]
 struct FeedForward {
@@ -99,8 +111,17 @@ impl FeedForward {
         })
     }
 
+    #[cfg(test)]
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.fc2.forward_act(&self.fc1.forward_act(x, true)?, false)
+    }
+
+    /// fc1, fc2 (weight, bias each).
+    fn parameters(&self) -> Vec<&Tensor> {
+        [&self.fc1, &self.fc2]
+            .into_iter()
+            .flat_map(Linear::parameters)
+            .collect()
     }
 }
 
@@ -135,6 +156,17 @@ impl SelfAttentionBlock {
     /// # Errors
     /// On a width other than `d_model`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        check_tokens("self-attention block input", x, None, self.attn.q.in_dim())?;
+        let mut params = self.norm1.parameters().to_vec();
+        params.extend(self.attn.parameters());
+        params.extend(self.norm2.parameters());
+        params.extend(self.mlp.parameters());
+        Ok(ops::transformer_block(x, None, &params, self.attn.n_heads, self.norm1.eps())?.0)
+    }
+
+    /// [`Self::forward`] composed from the separate ops (the fused block's reference).
+    #[cfg(test)]
+    fn forward_composite(&self, x: &Tensor) -> Result<Tensor> {
         let h = self.norm1.forward(x)?;
         let (a, _) = self.attn.forward_with_weights(&h, &h)?;
         let x = (x + a)?;
@@ -178,6 +210,31 @@ impl CrossAttentionBlock {
     /// # Errors
     /// On mismatched shapes.
     pub fn forward_with_weights(&self, x: &Tensor, context: &Tensor) -> Result<(Tensor, Tensor)> {
+        check_tokens("cross-attention block input", x, None, self.attn.q.in_dim())?;
+        check_tokens(
+            "cross-attention block context",
+            context,
+            None,
+            self.attn.k.in_dim(),
+        )?;
+        let mut params = self.norm_q.parameters().to_vec();
+        params.extend(self.norm_kv.parameters());
+        params.extend(self.attn.parameters());
+        params.extend(self.norm2.parameters());
+        params.extend(self.mlp.parameters());
+        Ok(ops::transformer_block(
+            x,
+            Some(context),
+            &params,
+            self.attn.n_heads,
+            self.norm_q.eps(),
+        )?)
+    }
+
+    /// [`Self::forward_with_weights`] composed from the separate ops (the fused block's
+    /// reference).
+    #[cfg(test)]
+    fn forward_composite(&self, x: &Tensor, context: &Tensor) -> Result<(Tensor, Tensor)> {
         let q = self.norm_q.forward(x)?;
         let kv = self.norm_kv.forward(context)?;
         let (a, w) = self.attn.forward_with_weights(&q, &kv)?;
@@ -212,5 +269,113 @@ pub(crate) fn check_tokens(
             },
             got: x.dims().to_vec(),
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device, Var};
+    use candle_nn::{VarBuilder, VarMap};
+
+    use super::*;
+
+    fn random(shape: &[usize], seed: u64) -> Tensor {
+        let n: usize = shape.iter().product();
+        let mut s = seed;
+        let data: Vec<f64> = (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+            })
+            .collect();
+        Tensor::from_vec(data, shape, &Device::Cpu).expect("tensor")
+    }
+
+    fn values(t: &Tensor) -> Vec<f64> {
+        t.flatten_all().and_then(|t| t.to_vec1()).expect("values")
+    }
+
+    fn assert_close(a: &Tensor, b: &Tensor, what: &str) {
+        assert_eq!(a.dims(), b.dims(), "{what}: shapes");
+        for (i, (x, y)) in values(a).iter().zip(values(b)).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-10 * (1.0 + x.abs().max(y.abs())),
+                "{what}[{i}]: {x} vs {y}"
+            );
+        }
+    }
+
+    /// Non-trivial layer-norm parameters (the defaults are ones and zeros).
+    fn perturb(vm: &VarMap) {
+        for (i, (_, var)) in vm.data().lock().expect("vars").iter().enumerate() {
+            let noise = random(var.dims(), 1000 + i as u64)
+                .affine(0.3, 0.0)
+                .expect("noise");
+            var.set(&(var.as_tensor() + noise).expect("sum")).expect("set");
+        }
+    }
+
+    /// The fused block gives the composite ops' output and gradients (input, context and
+    /// every parameter) in f64, for self- and cross-attention with keys ≠ queries.
+    #[test]
+    fn fused_blocks_match_their_composite_ops() {
+        let c = BlockConfig {
+            d_model: 8,
+            n_heads: 2,
+            mlp_hidden: 12,
+        };
+        for cross in [false, true] {
+            let vm = VarMap::new();
+            let vb = VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu);
+            let x = Var::from_tensor(&random(&[2, 5, 8], 1)).expect("x");
+            let ctx = Var::from_tensor(&random(&[2, 3, 8], 2)).expect("ctx");
+            let weights = random(&[2, 5, 8], 3);
+            let (fused, composite) = if cross {
+                let block = CrossAttentionBlock::new(&c, vb.pp("b")).expect("block");
+                perturb(&vm);
+                let (f, wf) = block
+                    .forward_with_weights(x.as_tensor(), ctx.as_tensor())
+                    .expect("fused");
+                let (r, wr) = block
+                    .forward_composite(x.as_tensor(), ctx.as_tensor())
+                    .expect("composite");
+                assert_close(&wf, &wr, "attention weights");
+                (f, r)
+            } else {
+                let block = SelfAttentionBlock::new(&c, vb.pp("b")).expect("block");
+                perturb(&vm);
+                (
+                    block.forward(x.as_tensor()).expect("fused"),
+                    block.forward_composite(x.as_tensor()).expect("composite"),
+                )
+            };
+            assert_close(&fused, &composite, "output");
+            let loss = |y: &Tensor| (y * &weights).and_then(|t| t.sum_all()).expect("loss");
+            let (gf, gr) = (
+                loss(&fused).backward().expect("fused backward"),
+                loss(&composite).backward().expect("composite backward"),
+            );
+            let mut checked = 0;
+            let mut vars: Vec<(String, Var)> = vm.data().lock().expect("vars").clone().into_iter().collect();
+            vars.push(("x".into(), x.clone()));
+            if cross {
+                vars.push(("context".into(), ctx.clone()));
+            }
+            for (name, var) in &vars {
+                let (a, b) = (gf.get(var.as_tensor()), gr.get(var.as_tensor()));
+                let (Some(a), Some(b)) = (a, b) else {
+                    panic!(
+                        "{name}: a gradient is missing (fused {}, composite {})",
+                        a.is_some(),
+                        b.is_some()
+                    );
+                };
+                assert_close(a, b, &format!("cross {cross}: d{name}"));
+                checked += 1;
+            }
+            assert_eq!(checked, if cross { 20 } else { 17 });
+        }
     }
 }

@@ -30,6 +30,14 @@
 //! candle's composite ops in the tests, and every module is tested for a non-zero gradient on
 //! every variable.
 //!
+//! # Speed
+//! Training runs on the CPU, so the blocks avoid what candle makes slow there: each pre-norm
+//! block ([`SelfAttentionBlock`], [`CrossAttentionBlock`]) is one graph node
+//! ([`ops::transformer_block`]; candle's backprop otherwise zeroes and adds a gradient tensor
+//! for every input of every op), attention is fused per sample with heads as strided views,
+//! and every product goes through [`gemm`] (faer into the op's own buffers). The composite
+//! ops stay as the blocks' reference in the tests (same output and gradients to 1e-10).
+//!
 //! # What this crate does not do
 //! No backbone, no steering head of its own (the selection branches are heads), no training
 //! loop, no checkpoints and no IO: it builds modules from a `candle_nn::VarBuilder` whose

@@ -36,6 +36,11 @@ impl Linear {
         Ok(Self { weight, bias })
     }
 
+    /// The weight `(out, in)` and the bias `(out,)`.
+    pub(crate) fn parameters(&self) -> [&Tensor; 2] {
+        [&self.weight, &self.bias]
+    }
+
     /// Input features.
     #[must_use]
     pub fn in_dim(&self) -> usize {
@@ -103,6 +108,18 @@ impl LayerNorm {
             bias,
             eps: 1e-5,
         })
+    }
+}
+
+impl LayerNorm {
+    /// The scale and the shift `(d,)`.
+    pub(crate) fn parameters(&self) -> [&Tensor; 2] {
+        [&self.weight, &self.bias]
+    }
+
+    /// The variance epsilon.
+    pub(crate) fn eps(&self) -> f64 {
+        self.eps
     }
 }
 

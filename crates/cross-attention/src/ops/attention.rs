@@ -24,16 +24,16 @@ use crate::gemm::{Field, RowMajor, Threads, matmul_into, matmul_into_strided};
 
 /// The sizes of one attention call.
 #[derive(Debug, Clone, Copy)]
-struct Dims {
-    batch: usize,
-    queries: usize,
-    keys: usize,
-    heads: usize,
-    head_dim: usize,
+pub(crate) struct Dims {
+    pub(crate) batch: usize,
+    pub(crate) queries: usize,
+    pub(crate) keys: usize,
+    pub(crate) heads: usize,
+    pub(crate) head_dim: usize,
 }
 
 impl Dims {
-    fn width(self) -> usize {
+    pub(crate) fn width(self) -> usize {
         self.heads * self.head_dim
     }
 }
@@ -44,7 +44,13 @@ fn head<T>(block: &[T], tokens: usize, dims: Dims, hh: usize) -> RowMajor<'_, T>
 }
 
 /// The output `(b, n, h·d)` and the weights `(b, h, n, m)`.
-fn forward_kernel<T: Real + Field>(q: &[T], k: &[T], v: &[T], dims: Dims, scale: f64) -> (Vec<T>, Vec<T>) {
+pub(crate) fn forward_kernel<T: Real + Field>(
+    q: &[T],
+    k: &[T],
+    v: &[T],
+    dims: Dims,
+    scale: f64,
+) -> (Vec<T>, Vec<T>) {
     let Dims {
         batch,
         queries: n,
@@ -88,7 +94,7 @@ fn forward_kernel<T: Real + Field>(q: &[T], k: &[T], v: &[T], dims: Dims, scale:
 }
 
 /// `(dq, dk, dv)` in the inputs' token layouts.
-fn backward_kernel<T: Real + Field>(
+pub(crate) fn backward_kernel<T: Real + Field>(
     (q, k, v): (&[T], &[T], &[T]),
     p: &[T],
     d_o: &[T],

@@ -20,23 +20,19 @@ struct DenseOp {
 }
 
 /// The pool's threads for one large product.
-fn pool() -> Threads {
+pub(crate) fn pool() -> Threads {
     Threads::Pool(rayon::current_num_threads())
 }
 
 /// `act(x Wᵀ + b)` for `x` `(rows, in)`, `w` `(out, in)`.
-fn forward<T: Real + Field>(x: &[T], w: &[T], b: &[T], relu: bool) -> Vec<T> {
+pub(crate) fn forward<T: Real + Field>(x: &[T], w: &[T], b: &[T], relu: bool) -> Vec<T> {
     let (out_dim, in_dim) = (b.len(), w.len() / b.len().max(1));
     let rows = x.len() / in_dim.max(1);
-    let mut y = vec![T::zero(); rows * out_dim];
     if out_dim == 0 {
-        return y;
+        return Vec::new();
     }
-    y.par_chunks_mut(out_dim * ROW_BLOCK).for_each(|ys| {
-        for row in ys.chunks_exact_mut(out_dim) {
-            row.copy_from_slice(b);
-        }
-    });
+    // The bias in every row, written once (a zeroed buffer would be written twice).
+    let mut y = b.repeat(rows);
     matmul_into(
         &mut y,
         RowMajor::new(x, rows, in_dim),

@@ -38,7 +38,7 @@ fn moments<T: Real>(x: &[T], eps: f64) -> (T, T) {
     (mean, T::one() / (var + T::from_f64(eps)).sqrt_())
 }
 
-fn forward<T: Real>(x: &[T], gamma: &[T], beta: &[T], eps: f64) -> Vec<T> {
+pub(crate) fn forward<T: Real>(x: &[T], gamma: &[T], beta: &[T], eps: f64) -> Vec<T> {
     let d = gamma.len();
     let mut out = vec![T::zero(); x.len()];
     out.par_chunks_mut(d * ROW_BLOCK)
@@ -54,7 +54,8 @@ fn forward<T: Real>(x: &[T], gamma: &[T], beta: &[T], eps: f64) -> Vec<T> {
     out
 }
 
-fn backward<T: Real>(x: &[T], gamma: &[T], dy: &[T], eps: f64) -> Vec<T> {
+/// `[dx; dγ; dβ]`, packed as `(rows + 2) · d` values.
+pub(crate) fn backward<T: Real>(x: &[T], gamma: &[T], dy: &[T], eps: f64) -> Vec<T> {
     let d = gamma.len();
     let rows = x.len() / d;
     let n = T::from_f64(d as f64);

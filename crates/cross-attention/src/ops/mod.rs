@@ -6,6 +6,7 @@
 
 mod attention;
 mod bias_act;
+mod block;
 mod dense;
 mod kernel;
 mod layer_norm;
@@ -13,6 +14,7 @@ mod softmax;
 
 pub use attention::multi_head_attention;
 pub use bias_act::{bias_act, bias_act_backward, bias_act_in_place};
+pub use block::transformer_block;
 pub use dense::dense;
 pub use kernel::{Real, column_sums};
 pub use layer_norm::layer_norm;

@@ -1,0 +1,594 @@
+//! A whole pre-norm transformer block as one graph node with its own backward.
+//!
+//! `y = x1 + fc2(relu(fc1(LN2(x1))))` with `x1 = x + out(attn(q(LN_q(x)), k(LN_kv(c)), v(LN_kv(c))))`,
+//! where the context `c` is `x` itself (self-attention, one layer norm `LN_q = LN_kv`) or a
+//! second input (cross-attention). The parameters enter as one flat tensor gathered by a
+//! `cat` (so the modules keep their own variables and names); the forward runs the crate's
+//! kernels on plain slices and keeps the intermediates, and the backward runs their
+//! backward kernels in reverse, by hand.
+//!
+//! Why: candle's backprop creates a zeroed gradient tensor for every input of every op and
+//! adds each contribution into it (`GradStore::or_insert` + `Tensor::add`), so a block built
+//! from ten ops over `(batch, tokens, d)` activations pays ten zeroed 2–8 MB tensors and ten
+//! elementwise passes through candle's thread pool per step on top of the arithmetic. As one
+//! node, only the block's input and its parameter vector get gradients from candle.
+
+use std::sync::Mutex;
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
+use rayon::prelude::*;
+
+use super::attention::{Dims, backward_kernel, forward_kernel};
+use super::dense::{forward as dense_forward, pool};
+use super::kernel::{self, ROW_BLOCK, Real, column_sums};
+use super::layer_norm::{backward as ln_backward, forward as ln_forward};
+use crate::gemm::{Field, RowMajor, matmul_into};
+
+/// Where each parameter lies in the flat parameter vector.
+#[derive(Debug, Clone)]
+struct ParamLayout {
+    /// `[start, end)` per parameter, in [`Param`] order (the context norm absent for
+    /// self-attention).
+    ranges: Vec<(usize, usize)>,
+    cross: bool,
+}
+
+/// The parameters, in the order the caller passes them.
+#[derive(Debug, Clone, Copy)]
+enum Param {
+    NormQW,
+    NormQB,
+    NormKvW,
+    NormKvB,
+    Wq,
+    Bq,
+    Wk,
+    Bk,
+    Wv,
+    Bv,
+    Wo,
+    Bo,
+    Norm2W,
+    Norm2B,
+    W1,
+    B1,
+    W2,
+    B2,
+}
+
+impl ParamLayout {
+    fn index(&self, p: Param) -> usize {
+        let i = p as usize;
+        if self.cross || i < Param::NormKvW as usize {
+            i
+        } else {
+            assert!(
+                i > Param::NormKvB as usize,
+                "self-attention blocks have no context norm"
+            );
+            i - 2
+        }
+    }
+
+    fn get<'a, T>(&self, theta: &'a [T], p: Param) -> &'a [T] {
+        let (a, b) = self.ranges[self.index(p)];
+        &theta[a..b]
+    }
+
+    fn len(&self) -> usize {
+        self.ranges.last().map_or(0, |r| r.1)
+    }
+}
+
+/// The block's sizes.
+#[derive(Debug, Clone, Copy)]
+struct BlockDims {
+    attn: Dims,
+    hidden: usize,
+    eps: f64,
+}
+
+/// The forward's intermediates, kept for the backward.
+struct Saved<T> {
+    /// `LN_q(x)`, and `LN_kv(c)` for cross-attention.
+    hq: Vec<T>,
+    hkv: Option<Vec<T>>,
+    q: Vec<T>,
+    k: Vec<T>,
+    v: Vec<T>,
+    p: Vec<T>,
+    o: Vec<T>,
+    x1: Vec<T>,
+    h2: Vec<T>,
+    f: Vec<T>,
+}
+
+fn add_in_place<T: Real>(y: &mut [T], x: &[T]) {
+    y.par_chunks_mut(4096).zip(x.par_chunks(4096)).for_each(|(y, x)| {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y += x;
+        }
+    });
+}
+
+fn block_forward<T: Real + Field>(
+    x: &[T],
+    ctx: Option<&[T]>,
+    theta: &[T],
+    lay: &ParamLayout,
+    dims: BlockDims,
+) -> (Vec<T>, Saved<T>) {
+    let g = |p| lay.get(theta, p);
+    let eps = dims.eps;
+    let hq = ln_forward(x, g(Param::NormQW), g(Param::NormQB), eps);
+    let hkv = ctx.map(|c| ln_forward(c, g(Param::NormKvW), g(Param::NormKvB), eps));
+    let kv_in = hkv.as_deref().unwrap_or(&hq);
+    let q = dense_forward(&hq, g(Param::Wq), g(Param::Bq), false);
+    let k = dense_forward(kv_in, g(Param::Wk), g(Param::Bk), false);
+    let v = dense_forward(kv_in, g(Param::Wv), g(Param::Bv), false);
+    let scale = 1.0 / (dims.attn.head_dim as f64).sqrt();
+    let (o, p) = forward_kernel(&q, &k, &v, dims.attn, scale);
+    let mut x1 = dense_forward(&o, g(Param::Wo), g(Param::Bo), false);
+    add_in_place(&mut x1, x);
+    let h2 = ln_forward(&x1, g(Param::Norm2W), g(Param::Norm2B), eps);
+    let f = dense_forward(&h2, g(Param::W1), g(Param::B1), true);
+    let mut y = dense_forward(&f, g(Param::W2), g(Param::B2), false);
+    add_in_place(&mut y, &x1);
+    (
+        y,
+        Saved {
+            hq,
+            hkv,
+            q,
+            k,
+            v,
+            p,
+            o,
+            x1,
+            h2,
+            f,
+        },
+    )
+}
+
+/// The backward of a dense layer `y = x Wᵀ + b` (`x` `(rows, in)`, `w` `(out, in)`, `dy`
+/// `(rows, out)`): writes `dW`, `db` and adds `dy · W` into `dx` (when given).
+fn dense_backward<T: Real + Field>(
+    x: &[T],
+    w: &[T],
+    dy: &[T],
+    (dw, db): (&mut [T], &mut [T]),
+    dx: Option<&mut [T]>,
+) {
+    let out = db.len();
+    let input = w.len() / out;
+    let rows = dy.len() / out;
+    let g = RowMajor::new(dy, rows, out);
+    matmul_into(dw, g.t(), RowMajor::new(x, rows, input), false, pool());
+    db.copy_from_slice(&column_sums(dy, out));
+    if let Some(dx) = dx {
+        matmul_into(dx, g, RowMajor::new(w, out, input), true, pool());
+    }
+}
+
+/// A layer norm's backward: adds `dx` into `dx_acc`, writes `dγ`, `dβ`.
+fn ln_backward_into<T: Real>(
+    x: &[T],
+    gamma: &[T],
+    dy: &[T],
+    eps: f64,
+    dx_acc: &mut [T],
+    (dg, db): (&mut [T], &mut [T]),
+) {
+    let d = gamma.len();
+    let rows = x.len() / d;
+    let packed = ln_backward(x, gamma, dy, eps);
+    add_in_place(dx_acc, &packed[..rows * d]);
+    dg.copy_from_slice(&packed[rows * d..(rows + 1) * d]);
+    db.copy_from_slice(&packed[(rows + 1) * d..]);
+}
+
+/// `(dx, dctx, dθ)` from `dy`.
+fn block_backward<T: Real + Field>(
+    x: &[T],
+    ctx: Option<&[T]>,
+    theta: &[T],
+    lay: &ParamLayout,
+    dims: BlockDims,
+    s: &Saved<T>,
+    dy: &[T],
+) -> (Vec<T>, Option<Vec<T>>, Vec<T>) {
+    let g = |p| lay.get(theta, p);
+    let mut dtheta = vec![T::zero(); lay.len()];
+    // Two disjoint parameter gradients at once.
+    macro_rules! pair {
+        ($a:expr, $b:expr) => {{
+            let (ia, ib) = (lay.index($a), lay.index($b));
+            debug_assert_eq!(ib, ia + 1);
+            let (lo, hi) = (lay.ranges[ia], lay.ranges[ib]);
+            let (first, second) = dtheta[lo.0..hi.1].split_at_mut(lo.1 - lo.0);
+            (first, second)
+        }};
+    }
+    let hidden = dims.hidden;
+    let d = dims.attn.width();
+    // MLP: y = x1 + fc2(f), f = relu(fc1(h2)).
+    let mut df = vec![T::zero(); s.f.len()];
+    dense_backward(&s.f, g(Param::W2), dy, pair!(Param::W2, Param::B2), Some(&mut df));
+    df.par_chunks_mut(hidden * ROW_BLOCK)
+        .zip(s.f.par_chunks(hidden * ROW_BLOCK))
+        .for_each(|(dfs, fs)| {
+            for (g, &f) in dfs.iter_mut().zip(fs) {
+                if f <= T::zero() {
+                    *g = T::zero();
+                }
+            }
+        });
+    let mut dh2 = vec![T::zero(); s.h2.len()];
+    dense_backward(
+        &s.h2,
+        g(Param::W1),
+        &df,
+        pair!(Param::W1, Param::B1),
+        Some(&mut dh2),
+    );
+    drop(df);
+    let mut dx1 = dy.to_vec();
+    ln_backward_into(
+        &s.x1,
+        g(Param::Norm2W),
+        &dh2,
+        dims.eps,
+        &mut dx1,
+        pair!(Param::Norm2W, Param::Norm2B),
+    );
+    drop(dh2);
+    // Attention: x1 = x + out(o).
+    let mut d_o = vec![T::zero(); s.o.len()];
+    dense_backward(
+        &s.o,
+        g(Param::Wo),
+        &dx1,
+        pair!(Param::Wo, Param::Bo),
+        Some(&mut d_o),
+    );
+    let scale = 1.0 / (dims.attn.head_dim as f64).sqrt();
+    let (dq, dk, dv) = backward_kernel((&s.q, &s.k, &s.v), &s.p, &d_o, dims.attn, scale);
+    drop(d_o);
+    let mut dhq = vec![T::zero(); s.hq.len()];
+    dense_backward(
+        &s.hq,
+        g(Param::Wq),
+        &dq,
+        pair!(Param::Wq, Param::Bq),
+        Some(&mut dhq),
+    );
+    let kv_in = s.hkv.as_deref().unwrap_or(&s.hq);
+    let mut dhkv_own = s.hkv.as_ref().map(|h| vec![T::zero(); h.len()]);
+    {
+        let dhkv = dhkv_own.as_deref_mut().unwrap_or(&mut dhq);
+        dense_backward(
+            kv_in,
+            g(Param::Wk),
+            &dk,
+            pair!(Param::Wk, Param::Bk),
+            Some(&mut *dhkv),
+        );
+        dense_backward(kv_in, g(Param::Wv), &dv, pair!(Param::Wv, Param::Bv), Some(dhkv));
+    }
+    let mut dx = dx1;
+    ln_backward_into(
+        x,
+        g(Param::NormQW),
+        &dhq,
+        dims.eps,
+        &mut dx,
+        pair!(Param::NormQW, Param::NormQB),
+    );
+    let dctx = match (ctx, dhkv_own) {
+        (Some(c), Some(dhkv)) => {
+            let mut dc = vec![T::zero(); c.len()];
+            ln_backward_into(
+                c,
+                g(Param::NormKvW),
+                &dhkv,
+                dims.eps,
+                &mut dc,
+                pair!(Param::NormKvW, Param::NormKvB),
+            );
+            Some(dc)
+        }
+        _ => None,
+    };
+    debug_assert_eq!(dx.len(), dims.attn.batch * dims.attn.queries * d);
+    (dx, dctx, dtheta)
+}
+
+/// The forward's output and intermediates, handed from [`transformer_block`] to the op.
+struct BlockOp {
+    output: Mutex<Option<(CpuStorage, Shape)>>,
+    saved: Mutex<Option<SavedAny>>,
+    lay: ParamLayout,
+    dims: BlockDims,
+}
+
+enum SavedAny {
+    F32(Saved<f32>),
+    F64(Saved<f64>),
+}
+
+impl BlockOp {
+    fn take_output(&self, name: &str) -> candle_core::Result<(CpuStorage, Shape)> {
+        self.output
+            .lock()
+            .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))?
+            .take()
+            .ok_or_else(|| candle_core::Error::Msg(format!("{name}: forward run twice")))
+    }
+
+    /// `(dx, dctx, dθ)` as tensors shaped like the inputs.
+    fn grads(
+        &self,
+        name: &'static str,
+        x: &Tensor,
+        ctx: Option<&Tensor>,
+        theta: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Tensor, Option<Tensor>, Tensor)> {
+        let saved = self
+            .saved
+            .lock()
+            .map_err(|_| candle_core::Error::Msg(format!("{name}: poisoned")))?;
+        let Some(saved) = saved.as_ref() else {
+            candle_core::bail!("{name}: backward before forward");
+        };
+        let (x, theta, grad) = (
+            x.detach().contiguous()?,
+            theta.detach().contiguous()?,
+            grad.detach().contiguous()?,
+        );
+        let ctx = ctx.map(|c| c.detach().contiguous()).transpose()?;
+        let (xs, xl) = x.storage_and_layout();
+        let (ts, tl) = theta.storage_and_layout();
+        let (gs, gl) = grad.storage_and_layout();
+        let cs = ctx.as_ref().map(Tensor::storage_and_layout);
+        let (Storage::Cpu(xs), Storage::Cpu(ts), Storage::Cpu(gs)) = (&*xs, &*ts, &*gs) else {
+            candle_core::bail!("{name}: CPU only");
+        };
+        let device = x.device();
+        macro_rules! run {
+            ($t:ty, $saved:expr) => {{
+                let c = match &cs {
+                    Some((s, l)) => {
+                        let Storage::Cpu(s) = &**s else {
+                            candle_core::bail!("{name}: CPU only");
+                        };
+                        Some(kernel::contiguous::<$t>(name, s, l)?)
+                    }
+                    None => None,
+                };
+                let (dx, dc, dt) = block_backward::<$t>(
+                    kernel::contiguous(name, xs, xl)?,
+                    c,
+                    kernel::contiguous(name, ts, tl)?,
+                    &self.lay,
+                    self.dims,
+                    $saved,
+                    kernel::contiguous(name, gs, gl)?,
+                );
+                let dc = match (dc, &ctx) {
+                    (Some(dc), Some(c)) => Some(Tensor::from_vec(dc, c.shape(), device)?),
+                    _ => None,
+                };
+                Ok((
+                    Tensor::from_vec(dx, x.shape(), device)?,
+                    dc,
+                    Tensor::from_vec(dt, theta.shape(), device)?,
+                ))
+            }};
+        }
+        match saved {
+            SavedAny::F32(s) => run!(f32, s),
+            SavedAny::F64(s) => run!(f64, s),
+        }
+    }
+}
+
+/// The self-attention form: inputs `(x, θ)`.
+struct SelfBlockOp(BlockOp);
+
+/// The cross-attention form: inputs `(x, context, θ)`.
+struct CrossBlockOp(BlockOp);
+
+impl CustomOp2 for SelfBlockOp {
+    fn name(&self) -> &'static str {
+        "ssil-self-attention-block"
+    }
+
+    fn cpu_fwd(
+        &self,
+        _: &CpuStorage,
+        _: &Layout,
+        _: &CpuStorage,
+        _: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        self.0.take_output(self.name())
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        theta: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, _, dt) = self.0.grads(self.name(), x, None, theta, grad)?;
+        Ok((Some(dx), Some(dt)))
+    }
+}
+
+impl CustomOp3 for CrossBlockOp {
+    fn name(&self) -> &'static str {
+        "ssil-cross-attention-block"
+    }
+
+    fn cpu_fwd(
+        &self,
+        _: &CpuStorage,
+        _: &Layout,
+        _: &CpuStorage,
+        _: &Layout,
+        _: &CpuStorage,
+        _: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        self.0.take_output(self.name())
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        ctx: &Tensor,
+        theta: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dc, dt) = self.0.grads(self.name(), x, Some(ctx), theta, grad)?;
+        Ok((Some(dx), dc, Some(dt)))
+    }
+}
+
+/// A pre-norm transformer block as one graph node: `x` `(batch, queries, d)`, `context`
+/// `(batch, keys, d)` for cross-attention (`None`: self-attention), `params` in the order
+/// norm_q (weight, bias), norm_kv (weight, bias; cross-attention only), q, k, v, out
+/// (weight, bias each), norm2 (weight, bias), fc1, fc2 (weight, bias each).
+///
+/// Returns the block output `(batch, queries, d)` (differentiable in `x`, `context` and every
+/// parameter) and the attention weights `(batch, heads, queries, keys)` (detached).
+///
+/// # Errors
+/// On a wrong number of parameters, mismatched shapes, or a dtype other than `f32`/`f64`.
+pub fn transformer_block(
+    x: &Tensor,
+    context: Option<&Tensor>,
+    params: &[&Tensor],
+    heads: usize,
+    eps: f64,
+) -> candle_core::Result<(Tensor, Tensor)> {
+    let name = "ssil-attention-block";
+    let cross = context.is_some();
+    let want = if cross { 18 } else { 16 };
+    if params.len() != want {
+        candle_core::bail!("{name}: {} parameters, expected {want}", params.len());
+    }
+    let (b, n, d) = x.dims3()?;
+    let (m, dc) = match context {
+        Some(c) => {
+            let (bc, m, dc) = c.dims3()?;
+            if bc != b {
+                candle_core::bail!("{name}: context batch {bc} for input batch {b}");
+            }
+            (m, dc)
+        }
+        None => (n, d),
+    };
+    let hidden = params[params.len() - 4].dims2()?.0;
+    let mut expect: Vec<Vec<usize>> = vec![vec![d], vec![d]];
+    if cross {
+        expect.extend([vec![dc], vec![dc]]);
+    }
+    expect.extend([
+        vec![d, d],
+        vec![d],
+        vec![d, dc],
+        vec![d],
+        vec![d, dc],
+        vec![d],
+        vec![d, d],
+        vec![d],
+        vec![d],
+        vec![d],
+        vec![hidden, d],
+        vec![hidden],
+        vec![d, hidden],
+        vec![d],
+    ]);
+    let mut ranges = Vec::with_capacity(want);
+    let mut at = 0;
+    for (p, e) in params.iter().zip(&expect) {
+        if p.dims() != e.as_slice() {
+            candle_core::bail!("{name}: a parameter is {:?}, expected {e:?}", p.dims());
+        }
+        ranges.push((at, at + p.elem_count()));
+        at += p.elem_count();
+    }
+    if heads == 0 || !d.is_multiple_of(heads) {
+        candle_core::bail!("{name}: {heads} heads do not divide width {d}");
+    }
+    let lay = ParamLayout { ranges, cross };
+    let dims = BlockDims {
+        attn: Dims {
+            batch: b,
+            queries: n,
+            keys: m,
+            heads,
+            head_dim: d / heads,
+        },
+        hidden,
+        eps,
+    };
+    let flat: Vec<Tensor> = params
+        .iter()
+        .map(|p| p.flatten_all())
+        .collect::<candle_core::Result<_>>()?;
+    let theta = Tensor::cat(&flat, 0)?;
+    let (xd, td) = (x.detach().contiguous()?, theta.detach().contiguous()?);
+    let cd = context.map(|c| c.detach().contiguous()).transpose()?;
+    let (out, p, saved) = {
+        let (xs, xl) = xd.storage_and_layout();
+        let (ts, tl) = td.storage_and_layout();
+        let cs = cd.as_ref().map(Tensor::storage_and_layout);
+        let (Storage::Cpu(xs), Storage::Cpu(ts)) = (&*xs, &*ts) else {
+            candle_core::bail!("{name}: CPU only");
+        };
+        macro_rules! run {
+            ($t:ty, $wrap:ident) => {{
+                let c = match &cs {
+                    Some((s, l)) => {
+                        let Storage::Cpu(s) = &**s else {
+                            candle_core::bail!("{name}: CPU only");
+                        };
+                        Some(kernel::contiguous::<$t>(name, s, l)?)
+                    }
+                    None => None,
+                };
+                let (y, saved) = block_forward::<$t>(
+                    kernel::contiguous(name, xs, xl)?,
+                    c,
+                    kernel::contiguous(name, ts, tl)?,
+                    &lay,
+                    dims,
+                );
+                let p = Tensor::from_vec(saved.p.clone(), (b, heads, n, m), x.device())?;
+                (<$t>::to_cpu_storage_owned(y), p, SavedAny::$wrap(saved))
+            }};
+        }
+        match xs {
+            CpuStorage::F32(_) => run!(f32, F32),
+            CpuStorage::F64(_) => run!(f64, F64),
+            _ => candle_core::bail!("{name}: only f32 and f64 are supported"),
+        }
+    };
+    let op = BlockOp {
+        output: Mutex::new(Some((out, x.shape().clone()))),
+        saved: Mutex::new(Some(saved)),
+        lay,
+        dims,
+    };
+    let y = match context {
+        Some(c) => x
+            .contiguous()?
+            .apply_op3(&c.contiguous()?, &theta, CrossBlockOp(op))?,
+        None => x.contiguous()?.apply_op2(&theta, SelfBlockOp(op))?,
+    };
+    Ok((y, p))
+}
