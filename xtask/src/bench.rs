@@ -241,33 +241,14 @@ fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
             "safetensors",
         ]))?;
     }
-    // Ours first, then the peer, back to back on the same machine.
-    run(crate::cargo()
-        .current_dir(root)
-        .env("RAYON_NUM_THREADS", "2")
-        .args(["bench", "--quiet", "-p", "driving-net", "--bench", "train_step"]))?;
-    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), |d| root.join(d));
-    let ours = |group: &str, bench: &str| -> anyhow::Result<f64> {
-        let v = read_json(&target.join(format!("criterion/{group}/{bench}/new/estimates.json")))?;
-        v["median"]["point_estimate"]
-            .as_f64()
-            .map(|ns| ns * 1e-6)
-            .context("criterion estimate without a median")
+    let rounds: usize = match flag(args, "--rounds") {
+        Some(r) => r.parse().with_context(|| format!("--rounds {r}"))?,
+        None => 3,
     };
-    let out = Command::new(&python)
-        .arg(root.join("crates/driving-net/peers/torch_bench.py"))
-        .args(["--threads", "2", "--steps", "20"])
-        .output()
-        .context("torch peer")?;
-    if !out.status.success() {
-        bail!("torch peer failed: {}", String::from_utf8_lossy(&out.stderr));
+    if rounds == 0 {
+        bail!("--rounds must be at least 1");
     }
-    let peer: Value = serde_json::from_slice(&out.stdout).context("torch peer output")?;
-    let mut table = String::from(
-        "Networks on the CPU, 2 threads, batch 32 (inference batch 1), medians in ms\n\n\
-         | benchmark | ours | PyTorch | ours/PyTorch |\n|---|---|---|---|\n",
-    );
-    for (name, group, bench, key) in [
+    let benches = [
         (
             "PilotNet training step",
             "pilotnet",
@@ -293,12 +274,58 @@ fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
             "cross_block_step_b32",
         ),
         ("PilotNet inference", "inference", "pilotnet_b1", "pilotnet_b1"),
-    ] {
-        let o = ours(group, bench)?;
-        let p = peer["median_ms"][key]
+    ];
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), |d| root.join(d));
+    let ours = |group: &str, bench: &str| -> anyhow::Result<f64> {
+        let v = read_json(&target.join(format!("criterion/{group}/{bench}/new/estimates.json")))?;
+        v["median"]["point_estimate"]
             .as_f64()
-            .with_context(|| format!("peer output lacks {key}"))?;
-        table.push_str(&format!("| {name} | {o:.1} | {p:.1} | {:.2} |\n", o / p));
+            .map(|ns| ns * 1e-6)
+            .context("criterion estimate without a median")
+    };
+    // Rounds of ours then the peer, back to back, so that a slow spell of this shared machine
+    // hits both sides; each side's figure is its median over the rounds.
+    let mut samples: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); benches.len()];
+    for round in 1..=rounds {
+        say(&format!(
+            "round {round} of {rounds}: ours (criterion), then PyTorch"
+        ));
+        run(crate::cargo()
+            .current_dir(root)
+            .env("RAYON_NUM_THREADS", "2")
+            .args(["bench", "--quiet", "-p", "driving-net", "--bench", "train_step"]))?;
+        let out = Command::new(&python)
+            .arg(root.join("crates/driving-net/peers/torch_bench.py"))
+            .args(["--threads", "2", "--steps", "20"])
+            .output()
+            .context("torch peer")?;
+        if !out.status.success() {
+            bail!("torch peer failed: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        let peer: Value = serde_json::from_slice(&out.stdout).context("torch peer output")?;
+        for ((_, group, bench, key), (o, p)) in benches.iter().zip(samples.iter_mut()) {
+            o.push(ours(group, bench)?);
+            p.push(
+                peer["median_ms"][key]
+                    .as_f64()
+                    .with_context(|| format!("peer output lacks {key}"))?,
+            );
+        }
+    }
+    let mut table = format!(
+        "Networks on the CPU, 2 threads, batch 32 (inference batch 1), medians over {rounds} interleaved \
+         rounds, ms (per-round values in brackets)\n\n\
+         | benchmark | ours | PyTorch | ours/PyTorch |\n|---|---|---|---|\n"
+    );
+    let list = |v: &[f64]| v.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(", ");
+    for ((name, ..), (o, p)) in benches.iter().zip(&samples) {
+        let (mo, mp) = (median(o.clone()), median(p.clone()));
+        table.push_str(&format!(
+            "| {name} | {mo:.1} [{}] | {mp:.1} [{}] | {:.2} |\n",
+            list(o),
+            list(p),
+            mo / mp
+        ));
     }
     std::fs::create_dir_all(root.join("target/bench-net")).context("target/bench-net")?;
     std::fs::write(root.join("target/bench-net/report.md"), &table).context("target/bench-net/report.md")?;

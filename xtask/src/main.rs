@@ -23,9 +23,10 @@ tasks:
   bench odometry --peer kiss-icp [--data DIR] [--reps N]
                         our LiDAR odometry against KISS-ICP (PyPI, venv under target/) on the
                         same KITTI scans, 2 threads each: median time per scan, ratio, accuracy
-  bench net --peer torch
+  bench net --peer torch [--rounds N]
                         our candle training steps against PyTorch on the CPU (venv under
-                        target/, about 5 GB), 2 threads each: medians and ratios
+                        target/, about 5 GB), 2 threads each, N interleaved rounds (default
+                        3): medians and ratios
   interop               check with the Python `mcap` + `mcap-ros2-support` readers (venv under
                         target/) that bags written by dataset-mcap decode there
   fuzz [--seconds N] [--target NAME]
