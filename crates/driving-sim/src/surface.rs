@@ -344,23 +344,25 @@ impl SurfaceMap {
         &self.strips
     }
 
-    /// Classifies the ground at `p`: from the fine raster where it is sure, else by
-    /// [`Self::classify_exact`] (the same answer, tested).
-    #[must_use]
-    pub(crate) fn classify(&self, p: V2) -> SurfaceKind {
+    /// The coarse cell `(cx, cy)` holding `p`, or `None` outside the grid (open ground).
+    fn coarse_cell(&self, p: V2) -> Option<(usize, usize)> {
         let rel = p - self.origin;
-        if rel.x < 0.0 || rel.y < 0.0 {
-            return SurfaceKind::Ground;
+        if !(rel.x >= 0.0 && rel.y >= 0.0) {
+            return None;
         }
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked below
         let (cx, cy) = ((rel.x / CELL_M) as usize, (rel.y / CELL_M) as usize);
-        if cx >= self.nx || cy >= self.ny {
-            return SurfaceKind::Ground;
-        }
+        (cx < self.nx && cy < self.ny).then_some((cx, cy))
+    }
+
+    /// The fine raster's entry for `p` in coarse cell `(cx, cy)`: a [`SurfaceKind`]
+    /// discriminant or [`UNSURE`]; `None` where no strip reaches the cell (open ground).
+    fn fine_entry(&self, p: V2, (cx, cy): (usize, usize)) -> Option<u8> {
         let block = self.fine_block[cy * self.nx + cx];
         if block == u32::MAX {
-            return SurfaceKind::Ground;
+            return None;
         }
+        let rel = p - self.origin;
         #[allow(
             clippy::cast_possible_truncation,
             clippy::cast_sign_loss,
@@ -371,11 +373,22 @@ impl SurfaceMap {
             (((rel.x - cx as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),
             (((rel.y - cy as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),
         );
-        match self.fine[block as usize * FINE * FINE + fy * FINE + fx] {
-            k if k == SurfaceKind::Road as u8 => SurfaceKind::Road,
-            k if k == SurfaceKind::Sidewalk as u8 => SurfaceKind::Sidewalk,
-            k if k == SurfaceKind::Ground as u8 => SurfaceKind::Ground,
-            _ => self.classify_cell(p, cx, cy),
+        Some(self.fine[block as usize * FINE * FINE + fy * FINE + fx])
+    }
+
+    /// Classifies the ground at `p`: from the fine raster where it is sure, else by
+    /// [`Self::classify_exact`] (the same answer, tested).
+    #[must_use]
+    pub(crate) fn classify(&self, p: V2) -> SurfaceKind {
+        let Some(cell) = self.coarse_cell(p) else {
+            return SurfaceKind::Ground;
+        };
+        match self.fine_entry(p, cell) {
+            None => SurfaceKind::Ground,
+            Some(k) if k == SurfaceKind::Road as u8 => SurfaceKind::Road,
+            Some(k) if k == SurfaceKind::Sidewalk as u8 => SurfaceKind::Sidewalk,
+            Some(k) if k == SurfaceKind::Ground as u8 => SurfaceKind::Ground,
+            Some(_) => self.classify_cell(p, cell.0, cell.1),
         }
     }
 
@@ -383,16 +396,8 @@ impl SurfaceMap {
     #[cfg(test)]
     #[must_use]
     pub(crate) fn classify_exact(&self, p: V2) -> SurfaceKind {
-        let rel = p - self.origin;
-        if rel.x < 0.0 || rel.y < 0.0 {
-            return SurfaceKind::Ground;
-        }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked below
-        let (cx, cy) = ((rel.x / CELL_M) as usize, (rel.y / CELL_M) as usize);
-        if cx >= self.nx || cy >= self.ny {
-            return SurfaceKind::Ground;
-        }
-        self.classify_cell(p, cx, cy)
+        self.coarse_cell(p)
+            .map_or(SurfaceKind::Ground, |(cx, cy)| self.classify_cell(p, cx, cy))
     }
 
     /// [`Self::classify_exact`] for a point in coarse cell `(cx, cy)`.
@@ -586,18 +591,9 @@ mod tests {
             let (fast, exact) = (m.classify(p), m.classify_exact(p));
             assert_eq!(fast, exact, "at ({}, {})", p.x, p.y);
             kinds.insert(exact);
-            let rel = p - m.origin;
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-            let c = (rel.y / CELL_M) as usize * m.nx + (rel.x / CELL_M) as usize;
-            if m.fine_block[c] != u32::MAX {
+            if let Some(entry) = m.coarse_cell(p).and_then(|cell| m.fine_entry(p, cell)) {
                 in_blocks += 1;
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-                let (fx, fy) = (
-                    ((rel.x % CELL_M) * 4.0) as usize,
-                    ((rel.y % CELL_M) * 4.0) as usize,
-                );
-                sure +=
-                    usize::from(m.fine[m.fine_block[c] as usize * FINE * FINE + fy * FINE + fx] != UNSURE);
+                sure += usize::from(entry != UNSURE);
             }
         };
         let mut y = lo.y - 3.0;

@@ -133,28 +133,31 @@ impl Terrain {
     /// Height and gradient together: from the samples where there are some, else analytic.
     #[must_use]
     pub(crate) fn height_and_gradient(&self, x: f64, y: f64) -> (f64, [f64; 2]) {
-        if let Some(g) = &self.grid {
-            let (fx, fy) = ((x - g.x0) / GRID_STEP_M, (y - g.y0) / GRID_STEP_M);
-            if fx >= 0.0 && fy >= 0.0 {
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-                // non-negative, checked below
-                let (i, j) = (fx as usize, fy as usize);
-                if i + 1 < g.nx && j + 1 < g.ny {
-                    let (tx, ty) = (fx - i as f64, fy - j as f64);
-                    let k = j * g.nx + i;
-                    let h00 = f64::from(g.heights[k]);
-                    let h10 = f64::from(g.heights[k + 1]);
-                    let h01 = f64::from(g.heights[k + g.nx]);
-                    let h11 = f64::from(g.heights[k + g.nx + 1]);
-                    let h0 = h00 + (h10 - h00) * tx;
-                    let h1 = h01 + (h11 - h01) * tx;
-                    let gx = ((h10 - h00) * (1.0 - ty) + (h11 - h01) * ty) / GRID_STEP_M;
-                    let gy = (h1 - h0) / GRID_STEP_M;
-                    return (h0 + (h1 - h0) * ty, [gx, gy]);
-                }
-            }
+        if let Some((g, k, tx, ty)) = self.locate(x, y) {
+            let h00 = f64::from(g.heights[k]);
+            let h10 = f64::from(g.heights[k + 1]);
+            let h01 = f64::from(g.heights[k + g.nx]);
+            let h11 = f64::from(g.heights[k + g.nx + 1]);
+            let h0 = h00 + (h10 - h00) * tx;
+            let h1 = h01 + (h11 - h01) * tx;
+            let gx = ((h10 - h00) * (1.0 - ty) + (h11 - h01) * ty) / GRID_STEP_M;
+            let gy = (h1 - h0) / GRID_STEP_M;
+            return (h0 + (h1 - h0) * ty, [gx, gy]);
         }
         self.analytic(x, y)
+    }
+
+    /// The grid cell holding `(x, y)`: the grid, the index of the cell's lower corner and the
+    /// position inside the cell in `[0, 1)²`; `None` outside the sampled area.
+    fn locate(&self, x: f64, y: f64) -> Option<(&Grid, usize, f64, f64)> {
+        let g = self.grid.as_ref()?;
+        let (fx, fy) = ((x - g.x0) / GRID_STEP_M, (y - g.y0) / GRID_STEP_M);
+        if !(fx >= 0.0 && fy >= 0.0) {
+            return None; // also NaN
+        }
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked
+        let (i, j) = (fx as usize, fy as usize);
+        (i + 1 < g.nx && j + 1 < g.ny).then(|| (g, j * g.nx + i, fx - i as f64, fy - j as f64))
     }
 
     /// The unit upward normal for shading at `(x, y)`: the analytic gradient, interpolated
@@ -164,24 +167,15 @@ impl Terrain {
     #[must_use]
     fn shading_normal(&self, x: f64, y: f64) -> nalgebra::Vector3<f64> {
         let [gx, gy] = self
-            .grid
-            .as_ref()
-            .and_then(|g| {
-                let (fx, fy) = ((x - g.x0) / GRID_STEP_M, (y - g.y0) / GRID_STEP_M);
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-                // non-negative, checked
-                let (i, j) = (fx as usize, fy as usize);
-                (fx >= 0.0 && fy >= 0.0 && i + 1 < g.nx && j + 1 < g.ny).then(|| {
-                    let (tx, ty) = (fx - i as f64, fy - j as f64);
-                    let k = j * g.nx + i;
-                    let n = |k: usize, a: usize| f64::from(g.gradients[k][a]);
-                    let lerp2 = |a: usize| {
-                        let g0 = n(k, a) + (n(k + 1, a) - n(k, a)) * tx;
-                        let g1 = n(k + g.nx, a) + (n(k + g.nx + 1, a) - n(k + g.nx, a)) * tx;
-                        g0 + (g1 - g0) * ty
-                    };
-                    [lerp2(0), lerp2(1)]
-                })
+            .locate(x, y)
+            .map(|(g, k, tx, ty)| {
+                let n = |k: usize, a: usize| f64::from(g.gradients[k][a]);
+                let lerp2 = |a: usize| {
+                    let g0 = n(k, a) + (n(k + 1, a) - n(k, a)) * tx;
+                    let g1 = n(k + g.nx, a) + (n(k + g.nx + 1, a) - n(k + g.nx, a)) * tx;
+                    g0 + (g1 - g0) * ty
+                };
+                [lerp2(0), lerp2(1)]
             })
             .unwrap_or_else(|| self.analytic(x, y).1);
         nalgebra::Vector3::new(-gx, -gy, 1.0).normalize()

@@ -1,8 +1,9 @@
 //! Bias add with an optional ReLU over the last dimension, fused into one pass each way.
 //!
-//! Used after every matmul of the dense layers (and, in `driving-net`, the convolutions): the
-//! forward adds the bias and clamps in one pass; the backward masks the gradient by the output
-//! sign and sums the bias gradient over rows in one pass, deterministically.
+//! The forward adds the bias and clamps in one pass ([`bias_act`], for a product computed
+//! elsewhere); the backward masks the gradient by the output sign and sums the bias gradient
+//! over rows in one pass, deterministically ([`bias_act_backward`], also the dense layers'
+//! backward).
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor, WithDType};
 use rayon::prelude::*;
@@ -27,20 +28,6 @@ fn last_dim(name: &str, l: &Layout) -> candle_core::Result<usize> {
         Some(&n) if n > 0 => Ok(n),
         _ => candle_core::bail!("{name}: needs a non-empty last dimension"),
     }
-}
-
-/// `y[i, j] ← act(y[i, j] + b[j])` in place over a row-major `(rows, b.len())` buffer, in
-/// parallel over row blocks (the epilogue of a matmul written by hand).
-pub fn bias_act_in_place<T: Real>(y: &mut [T], b: &[T], relu: bool) {
-    let n = b.len();
-    y.par_chunks_mut(n * ROW_BLOCK).for_each(|ys| {
-        for row in ys.chunks_exact_mut(n) {
-            for (v, &bj) in row.iter_mut().zip(b) {
-                let s = *v + bj;
-                *v = if relu && s < T::zero() { T::zero() } else { s };
-            }
-        }
-    });
 }
 
 fn bias_act_fwd<T: Real>(x: &[T], b: &[T], relu: bool) -> Vec<T> {

@@ -96,7 +96,6 @@ struct Saved<T> {
     q: Vec<T>,
     k: Vec<T>,
     v: Vec<T>,
-    p: Vec<T>,
     o: Vec<T>,
     x1: Vec<T>,
     h2: Vec<T>,
@@ -117,7 +116,7 @@ fn block_forward<T: Real + Field>(
     theta: &[T],
     lay: &ParamLayout,
     dims: BlockDims,
-) -> (Vec<T>, Saved<T>) {
+) -> (Vec<T>, Vec<T>, Saved<T>) {
     let g = |p| lay.get(theta, p);
     let eps = dims.eps;
     let hq = ln_forward(x, g(Param::NormQW), g(Param::NormQB), eps);
@@ -136,13 +135,13 @@ fn block_forward<T: Real + Field>(
     add_in_place(&mut y, &x1);
     (
         y,
+        p,
         Saved {
             hq,
             hkv,
             q,
             k,
             v,
-            p,
             o,
             x1,
             h2,
@@ -188,7 +187,8 @@ fn ln_backward_into<T: Real>(
     db.copy_from_slice(&packed[(rows + 1) * d..]);
 }
 
-/// `(dx, dctx, dθ)` from `dy`.
+/// `(dx, dctx, dθ)` from `dy` (`p`: the attention weights of the forward).
+#[allow(clippy::too_many_arguments)] // the block's inputs, its saved state and the gradient
 fn block_backward<T: Real + Field>(
     x: &[T],
     ctx: Option<&[T]>,
@@ -196,6 +196,7 @@ fn block_backward<T: Real + Field>(
     lay: &ParamLayout,
     dims: BlockDims,
     s: &Saved<T>,
+    p: &[T],
     dy: &[T],
 ) -> (Vec<T>, Option<Vec<T>>, Vec<T>) {
     let g = |p| lay.get(theta, p);
@@ -253,7 +254,7 @@ fn block_backward<T: Real + Field>(
         Some(&mut d_o),
     );
     let scale = 1.0 / (dims.attn.head_dim as f64).sqrt();
-    let (dq, dk, dv) = backward_kernel((&s.q, &s.k, &s.v), &s.p, &d_o, dims.attn, scale);
+    let (dq, dk, dv) = backward_kernel((&s.q, &s.k, &s.v), p, &d_o, dims.attn, scale);
     drop(d_o);
     let mut dhq = vec![T::zero(); s.hq.len()];
     dense_backward(
@@ -308,6 +309,8 @@ fn block_backward<T: Real + Field>(
 struct BlockOp {
     output: Mutex<Option<(CpuStorage, Shape)>>,
     saved: Mutex<Option<SavedAny>>,
+    /// The attention weights `(b, h, n, m)` (also returned to the caller).
+    p: Tensor,
     lay: ParamLayout,
     dims: BlockDims,
 }
@@ -351,8 +354,11 @@ impl BlockOp {
         let (xs, xl) = x.storage_and_layout();
         let (ts, tl) = theta.storage_and_layout();
         let (gs, gl) = grad.storage_and_layout();
+        let (ps, pl) = self.p.storage_and_layout();
         let cs = ctx.as_ref().map(Tensor::storage_and_layout);
-        let (Storage::Cpu(xs), Storage::Cpu(ts), Storage::Cpu(gs)) = (&*xs, &*ts, &*gs) else {
+        let (Storage::Cpu(xs), Storage::Cpu(ts), Storage::Cpu(gs), Storage::Cpu(ps)) =
+            (&*xs, &*ts, &*gs, &*ps)
+        else {
             candle_core::bail!("{name}: CPU only");
         };
         let device = x.device();
@@ -374,6 +380,7 @@ impl BlockOp {
                     &self.lay,
                     self.dims,
                     $saved,
+                    kernel::contiguous(name, ps, pl)?,
                     kernel::contiguous(name, gs, gl)?,
                 );
                 let dc = match (dc, &ctx) {
@@ -561,14 +568,14 @@ pub fn transformer_block(
                     }
                     None => None,
                 };
-                let (y, saved) = block_forward::<$t>(
+                let (y, p, saved) = block_forward::<$t>(
                     kernel::contiguous(name, xs, xl)?,
                     c,
                     kernel::contiguous(name, ts, tl)?,
                     &lay,
                     dims,
                 );
-                let p = Tensor::from_vec(saved.p.clone(), (b, heads, n, m), x.device())?;
+                let p = Tensor::from_vec(p, (b, heads, n, m), x.device())?;
                 (<$t>::to_cpu_storage_owned(y), p, SavedAny::$wrap(saved))
             }};
         }
@@ -581,6 +588,7 @@ pub fn transformer_block(
     let op = BlockOp {
         output: Mutex::new(Some((out, x.shape().clone()))),
         saved: Mutex::new(Some(saved)),
+        p: p.clone(),
         lay,
         dims,
     };

@@ -13,7 +13,7 @@ mod layer_norm;
 mod softmax;
 
 pub use attention::multi_head_attention;
-pub use bias_act::{bias_act, bias_act_backward, bias_act_in_place};
+pub use bias_act::{bias_act, bias_act_backward};
 pub use block::transformer_block;
 pub use dense::dense;
 pub use kernel::{Real, column_sums};
