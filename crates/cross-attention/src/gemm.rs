@@ -7,10 +7,19 @@
 //! block. faer's views over plain slices give AVX-512/AVX2 kernels (runtime-dispatched) with
 //! accumulation into an existing buffer (`dW += colsᵀ · dY` with no temporary), strided
 //! operands and destinations (one head's columns of a token-major tensor, read and written in
-//! place) and a caller-chosen parallelism. faer splits a product over its output blocks, never
-//! over the inner dimension, so a result does not depend on the thread count.
+//! place) and a caller-chosen parallelism.
+//!
+//! A product on the pool is split here, not by faer: the destination's rows are cut into
+//! tiles whose size depends on the shape only, and each tile is one single-threaded faer
+//! product on a pool thread, which then cleans its vector state (faer's AVX-512 kernels leave
+//! the upper register halves dirty). The inner dimension is never split and the tiles do not
+//! depend on the thread count, so a result does not either. `Aᵀ B` products with more rows
+//! than columns (a weight gradient `dYᵀ X` of a widening layer) run as the transposed problem
+//! and are transposed into place. Single products at the attention block's shapes on 2 cores
+//! run at 200–290 GFLOP/s this way (PyTorch's MKL: ≈ 300; faer's own split: 120–260).
 
 use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
 
 /// The element types the products run on: candle's `f32`/`f64` that faer also knows.
 pub trait Field: candle_core::WithDType + faer::traits::ComplexField {}
@@ -91,6 +100,25 @@ impl<'a, T> RowMajor<'a, T> {
         if self.transposed { self.rows } else { self.cols }
     }
 
+    /// Rows `r0..r1` as read (a view).
+    fn rows(self, r0: usize, r1: usize) -> Self {
+        debug_assert!(r0 <= r1 && r1 <= self.nrows());
+        if self.transposed {
+            // rows of the transpose are columns of the stored matrix
+            Self {
+                data: &self.data[r0.min(self.data.len())..],
+                cols: r1 - r0,
+                ..self
+            }
+        } else {
+            Self {
+                data: &self.data[(r0 * self.row_stride).min(self.data.len())..],
+                rows: r1 - r0,
+                ..self
+            }
+        }
+    }
+
     fn view(&self) -> MatRef<'a, T> {
         let m = if self.rows == 0 {
             MatRef::from_row_major_slice(&self.data[..0], 0, self.cols)
@@ -124,12 +152,25 @@ impl Threads {
         }
     }
 
-    fn par(self) -> Par {
+    /// How many threads the product may use.
+    fn count(self) -> usize {
         match self {
-            Self::One | Self::Pool(0 | 1) => Par::Seq,
-            Self::Pool(n) => Par::rayon(n),
+            Self::One => 1,
+            Self::Pool(n) => n.max(1),
         }
     }
+}
+
+/// Destination rows per tile of a pooled product: a function of the row count only (not of
+/// the thread count), so results stay independent of the pool. Below 128 rows the product is
+/// not tiled by rows (see [`matmul_into_strided`]).
+fn row_tile(rows: usize) -> usize {
+    let r = if rows < 1024 {
+        rows.div_ceil(2)
+    } else {
+        rows.div_ceil(16).max(512)
+    };
+    r.next_multiple_of(16)
 }
 
 /// `dst = lhs · rhs` (or `dst += lhs · rhs` when `accumulate`), `dst` row-major
@@ -173,10 +214,86 @@ pub fn matmul_into_strided<T: Field>(
         dst.len()
     );
     let len = (m - 1) * dst_row_stride + n;
+    let dst = &mut dst[..len];
+    let pool = threads.count();
+    if pool <= 1 || m < 128 {
+        // Few rows (a head layer's batch): faer's own split over output blocks; its pool
+        // threads are cleaned afterwards.
+        product(
+            dst,
+            dst_row_stride,
+            lhs,
+            rhs,
+            accumulate,
+            if pool <= 1 { Par::Seq } else { Par::rayon(pool) },
+        );
+        if pool > 1 {
+            rayon::broadcast(|_| clear_upper_state());
+        }
+        return;
+    }
+    if lhs.transposed && !rhs.transposed && m > n {
+        // `Aᵀ B` with more rows than columns runs at ~150 GFLOP/s where the transposed problem
+        // `(Bᵀ A)ᵀ` runs at ~200 (2 cores, 1024 × 2048 × 256, the transpose included):
+        // compute that into a scratch matrix and transpose it into place.
+        let mut t = vec![<T as candle_core::WithDType>::from_f64(0.0); n * m];
+        matmul_into_strided(&mut t, m, rhs.t(), lhs.t(), false, threads);
+        transpose_into(dst, dst_row_stride, &t, n, m, accumulate);
+        return;
+    }
+    let tile = row_tile(m);
+    dst.par_chunks_mut(tile * dst_row_stride)
+        .enumerate()
+        .for_each(|(i, block)| {
+            let r0 = i * tile;
+            let r1 = (r0 + tile).min(m);
+            product(block, dst_row_stride, lhs.rows(r0, r1), rhs, accumulate, Par::Seq);
+        });
+}
+
+/// `dst (+)= srcᵀ`: `src` row-major `(rows, cols)`, `dst` `(cols, rows)` with rows
+/// `dst_row_stride` apart; in parallel over blocks of destination rows, cache-blocked.
+fn transpose_into<T: Field>(
+    dst: &mut [T],
+    dst_row_stride: usize,
+    src: &[T],
+    rows: usize,
+    cols: usize,
+    accumulate: bool,
+) {
+    const B: usize = 32;
+    dst.par_chunks_mut(B * dst_row_stride)
+        .enumerate()
+        .for_each(|(bi, block)| {
+            let j0 = bi * B;
+            let j1 = (j0 + B).min(cols);
+            for i0 in (0..rows).step_by(B) {
+                let i1 = (i0 + B).min(rows);
+                for j in j0..j1 {
+                    let out = &mut block[(j - j0) * dst_row_stride..][..rows];
+                    for i in i0..i1 {
+                        let v = src[i * cols + j];
+                        out[i] = if accumulate { out[i] + v } else { v };
+                    }
+                }
+            }
+        });
+}
+
+/// One faer product into `dst` (rows `dst_row_stride` apart, exactly long enough), then the
+/// calling thread's vector state cleaned.
+fn product<T: Field>(
+    dst: &mut [T],
+    dst_row_stride: usize,
+    lhs: RowMajor<'_, T>,
+    rhs: RowMajor<'_, T>,
+    accumulate: bool,
+    par: Par,
+) {
+    let (m, n) = (lhs.nrows(), rhs.ncols());
     // The transpose of a column-major view: faer 0.24.4's `from_row_major_slice_with_stride_mut`
     // builds a column-major layout (unit row stride) and so writes outside its slice.
-    let out = MatMut::from_column_major_slice_with_stride_mut(&mut dst[..len], n, m, dst_row_stride)
-        .transpose_mut();
+    let out = MatMut::from_column_major_slice_with_stride_mut(dst, n, m, dst_row_stride).transpose_mut();
     let accum = if accumulate { Accum::Add } else { Accum::Replace };
     faer::linalg::matmul::matmul(
         out,
@@ -184,7 +301,7 @@ pub fn matmul_into_strided<T: Field>(
         lhs.view(),
         rhs.view(),
         <T as candle_core::WithDType>::from_f64(1.0),
-        threads.par(),
+        par,
     );
     clear_upper_state();
 }
@@ -262,6 +379,39 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// A pooled product is tiled by shape only: the same bits for any thread count.
+    #[test]
+    fn pooled_products_do_not_depend_on_the_thread_count() {
+        let (m, k, n) = (1500, 64, 80);
+        let a = seeded(m * k, 7);
+        let b = seeded(n * k, 8);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a rayon pool");
+            let mut c = vec![0.0f32; m * n];
+            pool.install(|| {
+                matmul_into(
+                    &mut c,
+                    RowMajor::new(&a, m, k),
+                    RowMajor::new(&b, n, k).t(),
+                    false,
+                    Threads::Pool(threads),
+                );
+            });
+            c
+        };
+        let two = run(2);
+        for threads in [3, 4] {
+            let other = run(threads);
+            assert!(
+                two.iter().zip(&other).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{threads} threads differ from 2"
+            );
         }
     }
 

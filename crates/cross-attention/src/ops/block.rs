@@ -16,11 +16,10 @@
 use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
-use rayon::prelude::*;
 
 use super::attention::{Dims, backward_kernel, forward_kernel};
 use super::dense::{forward as dense_forward, pool};
-use super::kernel::{self, ROW_BLOCK, Real, column_sums};
+use super::kernel::{self, Real, add_in_place, column_sums, relu_mask_in_place};
 use super::layer_norm::{backward as ln_backward, forward as ln_forward};
 use crate::gemm::{Field, RowMajor, matmul_into};
 
@@ -84,7 +83,6 @@ impl ParamLayout {
 #[derive(Debug, Clone, Copy)]
 struct BlockDims {
     attn: Dims,
-    hidden: usize,
     eps: f64,
 }
 
@@ -100,14 +98,6 @@ struct Saved<T> {
     x1: Vec<T>,
     h2: Vec<T>,
     f: Vec<T>,
-}
-
-fn add_in_place<T: Real>(y: &mut [T], x: &[T]) {
-    y.par_chunks_mut(4096).zip(x.par_chunks(4096)).for_each(|(y, x)| {
-        for (y, &x) in y.iter_mut().zip(x) {
-            *y += x;
-        }
-    });
 }
 
 fn block_forward<T: Real + Field>(
@@ -211,20 +201,11 @@ fn block_backward<T: Real + Field>(
             (first, second)
         }};
     }
-    let hidden = dims.hidden;
     let d = dims.attn.width();
     // MLP: y = x1 + fc2(f), f = relu(fc1(h2)).
     let mut df = vec![T::zero(); s.f.len()];
     dense_backward(&s.f, g(Param::W2), dy, pair!(Param::W2, Param::B2), Some(&mut df));
-    df.par_chunks_mut(hidden * ROW_BLOCK)
-        .zip(s.f.par_chunks(hidden * ROW_BLOCK))
-        .for_each(|(dfs, fs)| {
-            for (g, &f) in dfs.iter_mut().zip(fs) {
-                if f <= T::zero() {
-                    *g = T::zero();
-                }
-            }
-        });
+    relu_mask_in_place(&mut df, &s.f);
     let mut dh2 = vec![T::zero(); s.h2.len()];
     dense_backward(
         &s.h2,
@@ -540,7 +521,6 @@ pub fn transformer_block(
             heads,
             head_dim: d / heads,
         },
-        hidden,
         eps,
     };
     let flat: Vec<Tensor> = params

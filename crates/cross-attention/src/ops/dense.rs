@@ -8,10 +8,9 @@
 //! backprop allocates and accumulates for every intermediate tensor.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
-use rayon::prelude::*;
 
 use super::bias_act::bias_act_backward;
-use super::kernel::{self, ROW_BLOCK, Real, dispatch_float};
+use super::kernel::{self, Real, dispatch_float, relu_in_place};
 use crate::gemm::{Field, RowMajor, Threads, matmul_into};
 
 struct DenseOp {
@@ -41,13 +40,7 @@ pub(crate) fn forward<T: Real + Field>(x: &[T], w: &[T], b: &[T], relu: bool) ->
         pool(),
     );
     if relu {
-        y.par_chunks_mut(out_dim * ROW_BLOCK).for_each(|ys| {
-            for v in ys {
-                if *v < T::zero() {
-                    *v = T::zero();
-                }
-            }
-        });
+        relu_in_place(&mut y);
     }
     y
 }

@@ -43,6 +43,61 @@ impl Real for f64 {
     }
 }
 
+/// Runs `f` compiled for the best vector extension this CPU has (AVX2 + FMA, else the
+/// baseline), so the plain loops inside auto-vectorise with wide registers. Floating-point
+/// results are the same bits as the baseline build: no reassociation is allowed, only the
+/// independent element-wise operations go wide.
+#[inline(always)]
+pub(crate) fn vectorized<R>(f: impl FnOnce() -> R) -> R {
+    pulp::Arch::new().dispatch(f)
+}
+
+/// `v = max(v, 0)` element-wise (branch-free, so it vectorises).
+pub(crate) fn relu_in_place<T: WithDType>(v: &mut [T]) {
+    v.par_chunks_mut(1 << 14).for_each(|v| {
+        vectorized(
+            #[inline(always)]
+            || {
+                for x in v {
+                    *x = if *x < T::zero() { T::zero() } else { *x };
+                }
+            },
+        );
+    });
+}
+
+/// `g = 0` wherever the ReLU output `f` is not positive (the ReLU's backward, in place).
+pub(crate) fn relu_mask_in_place<T: WithDType>(g: &mut [T], f: &[T]) {
+    g.par_chunks_mut(1 << 14)
+        .zip(f.par_chunks(1 << 14))
+        .for_each(|(g, f)| {
+            vectorized(
+                #[inline(always)]
+                || {
+                    for (g, &f) in g.iter_mut().zip(f) {
+                        *g = if f > T::zero() { *g } else { T::zero() };
+                    }
+                },
+            );
+        });
+}
+
+/// `y += x` element-wise.
+pub(crate) fn add_in_place<T: WithDType>(y: &mut [T], x: &[T]) {
+    y.par_chunks_mut(1 << 14)
+        .zip(x.par_chunks(1 << 14))
+        .for_each(|(y, x)| {
+            vectorized(
+                #[inline(always)]
+                || {
+                    for (y, &x) in y.iter_mut().zip(x) {
+                        *y += x;
+                    }
+                },
+            );
+        });
+}
+
 /// The contiguous slice of `storage` described by `layout`, or an error naming `op`.
 pub(crate) fn contiguous<'a, T: WithDType>(
     op: &'static str,
@@ -67,11 +122,16 @@ pub fn column_sums<T: WithDType>(m: &[T], cols: usize) -> Vec<T> {
         .par_chunks(block)
         .map(|chunk| {
             let mut acc = vec![T::zero(); cols];
-            for row in chunk.chunks_exact(cols) {
-                for (a, &v) in acc.iter_mut().zip(row) {
-                    *a += v;
-                }
-            }
+            vectorized(
+                #[inline(always)]
+                || {
+                    for row in chunk.chunks_exact(cols) {
+                        for (a, &v) in acc.iter_mut().zip(row) {
+                            *a += v;
+                        }
+                    }
+                },
+            );
             acc
         })
         .collect();
