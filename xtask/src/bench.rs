@@ -216,8 +216,10 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `bench net --peer torch`: our training step (criterion, 2 threads) against the same networks in
-/// PyTorch on the CPU (venv under target/), printed side by side with the ratio.
+/// `bench net --peer torch`: our training step and the same networks in PyTorch on the CPU (venv
+/// under target/), 2 threads each, timed the same way on both sides (3 warm-up steps, 20 timed
+/// steps, median and minimum per network: `benches/steps.rs` and `peers/torch_bench.py`), in
+/// interleaved rounds, printed side by side with the ratios.
 fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
     match flag(args, "--peer") {
         Some("torch") => {}
@@ -249,82 +251,90 @@ fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
         bail!("--rounds must be at least 1");
     }
     let benches = [
-        (
-            "PilotNet training step",
-            "pilotnet",
-            "train_step_b32",
-            "pilotnet_train_step_b32",
-        ),
-        (
-            "PilotNet forward",
-            "pilotnet",
-            "forward_b32",
-            "pilotnet_forward_b32",
-        ),
-        (
-            "self-attention block step",
-            "attention",
-            "self_block_step_b32",
-            "self_block_step_b32",
-        ),
-        (
-            "cross-attention block step",
-            "attention",
-            "cross_block_step_b32",
-            "cross_block_step_b32",
-        ),
-        ("PilotNet inference", "inference", "pilotnet_b1", "pilotnet_b1"),
+        ("PilotNet training step", "pilotnet_train_step_b32"),
+        ("PilotNet forward", "pilotnet_forward_b32"),
+        ("self-attention block step", "self_block_step_b32"),
+        ("cross-attention block step", "cross_block_step_b32"),
+        ("PilotNet inference", "pilotnet_b1"),
     ];
-    let target = std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), |d| root.join(d));
-    let ours = |group: &str, bench: &str| -> anyhow::Result<f64> {
-        let v = read_json(&target.join(format!("criterion/{group}/{bench}/new/estimates.json")))?;
-        v["median"]["point_estimate"]
+    let steps = "20";
+    // Build first, so that no round times a compiler.
+    run(crate::cargo().current_dir(root).args([
+        "bench",
+        "--quiet",
+        "-p",
+        "driving-net",
+        "--bench",
+        "steps",
+        "--no-run",
+    ]))?;
+    let side = |out: std::process::Output, who: &str| -> anyhow::Result<Value> {
+        if !out.status.success() {
+            bail!("{who} failed: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        serde_json::from_slice(&out.stdout).with_context(|| format!("{who}: output is not JSON"))
+    };
+    let figure = |v: &Value, stat: &str, key: &str, who: &str| -> anyhow::Result<f64> {
+        v[stat][key]
             .as_f64()
-            .map(|ns| ns * 1e-6)
-            .context("criterion estimate without a median")
+            .with_context(|| format!("{who}: output lacks {stat}.{key}"))
     };
     // Rounds of ours then the peer, back to back, so that a slow spell of this shared machine
     // hits both sides; each side's figure is its median over the rounds.
-    let mut samples: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); benches.len()];
+    // (median ours, median peer, min ours, min peer) per benchmark, one value per round
+    let mut samples: Vec<[Vec<f64>; 4]> = vec![Default::default(); benches.len()];
     for round in 1..=rounds {
-        say(&format!(
-            "round {round} of {rounds}: ours (criterion), then PyTorch"
-        ));
-        run(crate::cargo()
-            .current_dir(root)
-            .env("RAYON_NUM_THREADS", "2")
-            .args(["bench", "--quiet", "-p", "driving-net", "--bench", "train_step"]))?;
-        let out = Command::new(&python)
-            .arg(root.join("crates/driving-net/peers/torch_bench.py"))
-            .args(["--threads", "2", "--steps", "20"])
-            .output()
-            .context("torch peer")?;
-        if !out.status.success() {
-            bail!("torch peer failed: {}", String::from_utf8_lossy(&out.stderr));
-        }
-        let peer: Value = serde_json::from_slice(&out.stdout).context("torch peer output")?;
-        for ((_, group, bench, key), (o, p)) in benches.iter().zip(samples.iter_mut()) {
-            o.push(ours(group, bench)?);
-            p.push(
-                peer["median_ms"][key]
-                    .as_f64()
-                    .with_context(|| format!("peer output lacks {key}"))?,
-            );
+        say(&format!("round {round} of {rounds}: ours, then PyTorch"));
+        let ours = side(
+            crate::cargo()
+                .current_dir(root)
+                .env("RAYON_NUM_THREADS", "2")
+                .args([
+                    "bench",
+                    "--quiet",
+                    "-p",
+                    "driving-net",
+                    "--bench",
+                    "steps",
+                    "--",
+                    "--steps",
+                    steps,
+                ])
+                .output()
+                .context("cargo bench --bench steps")?,
+            "ours",
+        )?;
+        let peer = side(
+            Command::new(&python)
+                .arg(root.join("crates/driving-net/peers/torch_bench.py"))
+                .args(["--threads", "2", "--steps", steps])
+                .output()
+                .context("torch peer")?,
+            "torch peer",
+        )?;
+        for ((_, key), s) in benches.iter().zip(samples.iter_mut()) {
+            s[0].push(figure(&ours, "median_ms", key, "ours")?);
+            s[1].push(figure(&peer, "median_ms", key, "torch peer")?);
+            s[2].push(figure(&ours, "min_ms", key, "ours")?);
+            s[3].push(figure(&peer, "min_ms", key, "torch peer")?);
         }
     }
     let mut table = format!(
-        "Networks on the CPU, 2 threads, batch 32 (inference batch 1), medians over {rounds} interleaved \
-         rounds, ms (per-round values in brackets)\n\n\
-         | benchmark | ours | PyTorch | ours/PyTorch |\n|---|---|---|---|\n"
+        "Networks on the CPU, 2 threads, batch 32 (inference batch 1); per side the median of {steps} \
+         timed steps after 3 warm-up steps, then the median over {rounds} interleaved rounds, ms \
+         (per-round values in brackets); last column: the same ratio of the fastest steps\n\n\
+         | benchmark | ours | PyTorch | ours/PyTorch | fastest step, ours/PyTorch |\n|---|---|---|---|---|\n"
     );
     let list = |v: &[f64]| v.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(", ");
-    for ((name, ..), (o, p)) in benches.iter().zip(&samples) {
+    for ((name, _), [o, p, bo, bp]) in benches.iter().zip(&samples) {
         let (mo, mp) = (median(o.clone()), median(p.clone()));
+        let (bo, bp) = (median(bo.clone()), median(bp.clone()));
         table.push_str(&format!(
-            "| {name} | {mo:.1} [{}] | {mp:.1} [{}] | {:.2} |\n",
+            "| {name} | {mo:.1} [{}] | {mp:.1} [{}] | {:.2} | {bo:.1} / {bp:.1} = {:.2} |\n",
             list(o),
             list(p),
-            mo / mp
+            mo / mp,
+            bo / bp
         ));
     }
     std::fs::create_dir_all(root.join("target/bench-net")).context("target/bench-net")?;

@@ -13,6 +13,8 @@
 
 #![allow(clippy::unwrap_used, missing_docs, reason = "benchmark harness")]
 
+mod common;
+
 use std::time::Duration;
 
 /// The allocator the `ssil` binary uses (see ARCHITECTURE.md: glibc's returns the large
@@ -20,33 +22,11 @@ use std::time::Duration;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use candle_core::{Device, Module, Tensor};
+use candle_core::Module;
+use common::{mse, randn};
 use criterion::{Criterion, criterion_group, criterion_main};
 use cross_attention::{BlockConfig, CrossAttentionBlock, Linear, SelfAttentionBlock};
 use driving_net::{AdamW, AdamWConfig, ConditioningConfig, Model, NetConfig, ParamStore};
-
-fn randn(shape: &[usize], seed: u64) -> Tensor {
-    // a cheap deterministic pseudo-normal (sum of uniforms), good enough for timing
-    let n: usize = shape.iter().product();
-    let mut s = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-    let data: Vec<f32> = (0..n)
-        .map(|_| {
-            let mut acc = 0.0f32;
-            for _ in 0..4 {
-                s = s
-                    .wrapping_mul(6_364_136_223_846_793_005)
-                    .wrapping_add(1_442_695_040_888_963_407);
-                acc += (s >> 40) as f32 / (1u64 << 24) as f32;
-            }
-            (acc - 2.0) * 1.7
-        })
-        .collect();
-    Tensor::from_vec(data, shape, &Device::Cpu).unwrap()
-}
-
-fn mse(a: &Tensor, b: &Tensor) -> Tensor {
-    (a - b).unwrap().sqr().unwrap().mean_all().unwrap()
-}
 
 fn pilotnet(c: &mut Criterion) {
     let model = Model::new(&NetConfig::pilotnet_bench(), 0).unwrap();
