@@ -241,12 +241,15 @@ fn contiguous_nhwc<T: WithDType>(x: &[T], d: Nhwc) -> Option<(Vec<T>, Nhwc)> {
     let image = d.h * d.w * d.c;
     let mut out = vec![T::zero(); d.b * image];
     if image > 0 {
-        out.par_chunks_mut(image).enumerate().for_each(|(bi, img)| {
-            for (p, px) in img.chunks_exact_mut(d.c).enumerate() {
-                let (y, xx) = (p / d.w, p % d.w);
-                let base = d.offset + bi * sb + y * sh + xx * sw;
-                for (ci, v) in px.iter_mut().enumerate() {
-                    *v = x[base + ci * sc];
+        // one output row at a time, channel by channel: each channel's row of a planar (NCHW)
+        // input is read in order
+        out.par_chunks_mut(d.w * d.c).enumerate().for_each(|(r, row)| {
+            let (bi, y) = (r / d.h, r % d.h);
+            let base = d.offset + bi * sb + y * sh;
+            for ci in 0..d.c {
+                let src = base + ci * sc;
+                for (xx, v) in row.iter_mut().skip(ci).step_by(d.c).enumerate() {
+                    *v = x[src + xx * sw];
                 }
             }
         });
@@ -648,6 +651,9 @@ struct StackOp {
     /// The outputs of every layer but the last (the last is the op's output), kept for the
     /// backward.
     saved: std::sync::Mutex<Vec<CpuStorage>>,
+    /// The input copied to contiguous NHWC when it came strided (the NCHW-permuted images),
+    /// kept so the backward's im2col does not copy it again.
+    packed_input: std::sync::Mutex<Option<CpuStorage>>,
 }
 
 impl StackOp {
@@ -675,6 +681,11 @@ impl StackOp {
         if ranges.last().map_or(0, |r| r.1.end) != params.len() {
             candle_core::bail!("ssil-conv-stack: parameter vector does not match the layers");
         }
+        let packed = contiguous_nhwc(x, d);
+        let (x, d) = match &packed {
+            Some((v, nd)) => (v.as_slice(), *nd),
+            None => (x, d),
+        };
         let mut saved = Vec::with_capacity(self.layers.len().saturating_sub(1));
         let mut cur: Option<(Vec<T>, Shape)> = None;
         for (&(geometry, c_in, _), (wr, br)) in self.layers.iter().zip(&ranges) {
@@ -703,6 +714,11 @@ impl StackOp {
             .saved
             .lock()
             .map_err(|_| candle_core::Error::Msg("ssil-conv-stack: poisoned".into()))? = saved;
+        *self
+            .packed_input
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("ssil-conv-stack: poisoned".into()))? =
+            packed.map(|(v, _)| T::to_cpu_storage_owned(v));
         Ok(out)
     }
 
@@ -724,6 +740,21 @@ impl StackOp {
         if saved.len() + 1 != n {
             candle_core::bail!("ssil-conv-stack: backward without its forward");
         }
+        let packed = self
+            .packed_input
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("ssil-conv-stack: poisoned".into()))?;
+        let (x, d) = match packed.as_ref() {
+            Some(p) => {
+                let contiguous = Nhwc {
+                    strides: [d.h * d.w * d.c, d.w * d.c, d.c, 1],
+                    offset: 0,
+                    ..d
+                };
+                (T::cpu_storage_as_slice(p)?, contiguous)
+            }
+            None => (x, d),
+        };
         // the shapes of every layer's input
         let mut dims = vec![d];
         for &(g, _, c_out) in &self.layers[..n - 1] {
@@ -887,6 +918,7 @@ pub fn conv_relu_stack(x: &Tensor, layers: &[Conv2d]) -> Result<Tensor> {
         StackOp {
             layers: specs,
             saved: std::sync::Mutex::new(Vec::new()),
+            packed_input: std::sync::Mutex::new(None),
         },
     )?)
 }
