@@ -51,6 +51,7 @@ pub mod gemm;
 pub mod instruction;
 mod linear;
 pub mod ops;
+pub mod scratch;
 mod selection;
 mod self_attention;
 

@@ -34,6 +34,7 @@ use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Storage, Tensor,
 use candle_nn::{Init, VarBuilder};
 use cross_attention::gemm::{Field, RowMajor, Threads, matmul_into};
 use cross_attention::ops::Real;
+use cross_attention::scratch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -239,7 +240,8 @@ fn contiguous_nhwc<T: WithDType>(x: &[T], d: Nhwc) -> Option<(Vec<T>, Nhwc)> {
         return None;
     }
     let image = d.h * d.w * d.c;
-    let mut out = vec![T::zero(); d.b * image];
+    // every element is written below
+    let mut out = scratch::take(d.b * image);
     if image > 0 {
         // one output row at a time, channel by channel: each channel's row of a planar (NCHW)
         // input is read in order
@@ -288,7 +290,8 @@ fn conv_forward<T: Real + Field>(
     let wm = weight_matrix_of(w, c_out, d.c, g.kernel);
     let rows = oh * ow;
     let shape = Shape::from((d.b, oh, ow, c_out));
-    let mut out = vec![T::zero(); d.b * rows * c_out];
+    // every row is written by its block's product (which replaces) and the epilogue
+    let mut out = scratch::take(d.b * rows * c_out);
     if out.is_empty() {
         return Ok((out, shape));
     }
@@ -434,7 +437,8 @@ fn conv_backward<T: Real + Field>(
         (dw_sum, db)
     };
     let mut dx = if need_dx {
-        vec![T::zero(); d.b * image]
+        // col2im accumulates into it
+        scratch::take_zeroed(d.b * image)
     } else {
         Vec::new()
     };
@@ -656,6 +660,22 @@ struct StackOp {
     packed_input: std::sync::Mutex<Option<CpuStorage>>,
 }
 
+impl Drop for StackOp {
+    /// The kept activations and the packed input serve the next step's buffers.
+    fn drop(&mut self) {
+        if let Ok(saved) = self.saved.get_mut() {
+            for s in saved.drain(..) {
+                scratch::give_storage(s);
+            }
+        }
+        if let Ok(packed) = self.packed_input.get_mut()
+            && let Some(p) = packed.take()
+        {
+            scratch::give_storage(p);
+        }
+    }
+}
+
 impl StackOp {
     /// `(weight, bias)` ranges of layer `i` in the parameter vector.
     fn param_ranges(&self) -> Vec<(std::ops::Range<usize>, std::ops::Range<usize>)> {
@@ -795,10 +815,16 @@ impl StackOp {
             dparams[wr.clone()].copy_from_slice(&dw);
             dparams[br.clone()].copy_from_slice(&db);
             if i > 0 {
-                below = dx;
+                // the gradient just used is done with: its buffer serves the next step
+                if let Some(used) = std::mem::replace(&mut below, dx) {
+                    scratch::give(used);
+                }
             } else {
                 dx_out = dx;
             }
+        }
+        if let Some(used) = below {
+            scratch::give(used);
         }
         Ok((dx_out, dparams))
     }
