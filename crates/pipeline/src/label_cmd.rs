@@ -1,4 +1,5 @@
-//! `ssil label`: pseudo steering labels from a pose file.
+//! `ssil label`: pseudo steering labels from a pose file, or from a dataset scene through LiDAR
+//! odometry (h1 then h2) or the dataset's ground-truth poses.
 
 use std::path::{Path, PathBuf};
 
@@ -12,6 +13,9 @@ use spatial::{AxisConvention, Trajectory, text};
 
 use crate::fsio::{read_text, write_atomic};
 use crate::labels_csv;
+use crate::odometry_cmd::{ScanDataset, open_driving, scene_index};
+use crate::scene_odometry;
+use lidar_odometry::OdometryConfig;
 
 /// Pose file formats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -85,21 +89,51 @@ pub enum WheelModel {
     Asin,
 }
 
+/// Where the poses of a `--dataset` scene come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PosesFrom {
+    /// LiDAR odometry over the scene's sweeps (SSIL's h1; needs no ground truth).
+    Odometry,
+    /// The dataset's own ego poses with the LiDAR extrinsic (nuScenes `ego_pose`, the bags'
+    /// odometry/TF); an error where a frame has none.
+    Truth,
+}
+
 /// Arguments of `ssil label`.
 #[derive(Debug, Args)]
 pub struct LabelArgs {
-    /// Pose file: `world_from_sensor` per frame.
-    #[arg(long)]
-    pub poses: PathBuf,
+    /// Pose file: `world_from_sensor` per frame (or give `--dataset` and `--root`).
+    #[arg(long, required_unless_present = "dataset", conflicts_with = "dataset")]
+    pub poses: Option<PathBuf>,
+    /// Label a scene of a dataset instead of a pose file: nuscenes, a2d2, mcap or synthetic.
+    #[arg(long, value_enum, requires = "root")]
+    pub dataset: Option<ScanDataset>,
+    /// Dataset root (or bag), with `--dataset`.
+    #[arg(long, requires = "dataset")]
+    pub root: Option<PathBuf>,
+    /// Scene name or 0-based index, with `--dataset`.
+    #[arg(long, default_value = "0")]
+    pub scene: String,
+    /// nuScenes version folder, with `--dataset nuscenes`.
+    #[arg(long, default_value = "v1.0-trainval")]
+    pub nuscenes_version: String,
+    /// Poses of a `--dataset` scene: LiDAR odometry or the dataset's ground truth.
+    #[arg(long, value_enum, default_value = "odometry")]
+    pub poses_from: PosesFrom,
     /// Format of the pose file.
     #[arg(long, value_enum, default_value = "kitti")]
     pub format: PoseFormat,
     /// Times in seconds, one per pose (KITTI `times.txt`); enables timestamps and speeds.
     #[arg(long)]
     pub times: Option<PathBuf>,
-    /// Axis convention of the poses.
-    #[arg(long, value_enum)]
-    pub frame: Frame,
+    /// Axis convention of the poses (with `--dataset`: the LiDAR's, known to the reader).
+    #[arg(
+        long,
+        value_enum,
+        required_unless_present = "dataset",
+        conflicts_with = "dataset"
+    )]
+    pub frame: Option<Frame>,
     /// Vehicle preset.
     #[arg(long, value_enum)]
     pub vehicle: Vehicle,
@@ -121,9 +155,10 @@ pub struct LabelArgs {
     /// Steps shorter than this (metres) give invalid "stationary" labels.
     #[arg(long, default_value_t = 0.1)]
     pub min_step_m: f64,
-    /// Lateral position of the pose reference right of the vehicle centreline, metres.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    pub sensor_offset_right_m: f64,
+    /// Lateral position of the pose reference right of the vehicle centreline, metres (default
+    /// 0; with `--dataset`, the LiDAR extrinsic's where the dataset has one).
+    #[arg(long, allow_negative_numbers = true)]
+    pub sensor_offset_right_m: Option<f64>,
     /// Curvature formula.
     #[arg(long, value_enum, default_value = "mid-heading")]
     pub curvature: Curvature,
@@ -215,16 +250,21 @@ pub fn read_trajectory(poses: &Path, format: PoseFormat, times: Option<&Path>) -
     }
 }
 
-/// Computes labels for parsed arguments.
-pub fn labels_for(args: &LabelArgs, trajectory: &Trajectory) -> anyhow::Result<Vec<Label>> {
+/// Computes labels for parsed arguments from `trajectory` in `axes` (`sensor_offset_right_m`:
+/// the pose reference's lateral offset when the user gave none).
+pub fn labels_for(
+    args: &LabelArgs,
+    trajectory: &Trajectory,
+    axes: AxisConvention,
+    sensor_offset_right_m: f64,
+) -> anyhow::Result<Vec<Label>> {
     let vehicle = vehicle_params(args)?;
-    let axes = AxisConvention::from(args.frame);
     let labels = match args.method {
         Method::Ackermann => {
             let cfg = AckermannConfig {
                 k: args.k,
                 min_step_m: args.min_step_m,
-                sensor_offset_right_m: args.sensor_offset_right_m,
+                sensor_offset_right_m: args.sensor_offset_right_m.unwrap_or(sensor_offset_right_m),
                 curvature_form: match args.curvature {
                     Curvature::MidHeading => CurvatureForm::MidHeading,
                     Curvature::EndHeading => CurvatureForm::EndHeading,
@@ -251,14 +291,69 @@ pub fn labels_for(args: &LabelArgs, trajectory: &Trajectory) -> anyhow::Result<V
     Ok(labels)
 }
 
+/// The poses of a `--dataset` scene: `(trajectory, axes, lateral offset, frames whose label
+/// rests on a degenerate registration)`.
+fn dataset_trajectory(
+    args: &LabelArgs,
+    kind: ScanDataset,
+    root: &Path,
+) -> anyhow::Result<(Trajectory, AxisConvention, f64, Vec<bool>)> {
+    if matches!(kind, ScanDataset::Kitti | ScanDataset::PcdDir) {
+        bail!(
+            "--dataset {}: a sequence without scenes; label its pose file with --poses (KITTI's \
+             poses.txt, or the output of `ssil odometry --dataset {0}`)",
+            kind.to_possible_value()
+                .map(|v| v.get_name().to_owned())
+                .unwrap_or_default()
+        );
+    }
+    let ds = open_driving(kind, root, &args.nuscenes_version)?;
+    let scene = scene_index(ds.as_ref(), &args.scene, root)?;
+    let name = ds.scenes()[scene].name.clone();
+    let so = scene_odometry::run(ds.as_ref(), scene, OdometryConfig::default())?;
+    let offset = so.vehicle_from_lidar.map_or(0.0, |v| v.translation.x);
+    let (trajectory, degenerate) = match args.poses_from {
+        PosesFrom::Odometry => (so.estimate, so.degenerate),
+        PosesFrom::Truth => {
+            let truth = so.truth.with_context(|| {
+                format!(
+                    "{}: scene {name} lacks a ground-truth pose (or the LiDAR extrinsic) for some \
+                     frame; use --poses-from odometry",
+                    root.display()
+                )
+            })?;
+            let n = truth.len();
+            (truth, vec![false; n])
+        }
+    };
+    Ok((trajectory, so.axes, offset, degenerate))
+}
+
 /// Runs `ssil label`.
 pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
-    let trajectory = read_trajectory(&args.poses, args.format, args.times.as_deref())?;
-    let labels = labels_for(args, &trajectory)?;
+    let (trajectory, axes, offset, degenerate) = match (&args.poses, args.dataset, &args.root) {
+        (Some(poses), None, None) => {
+            let frame = args.frame.context("--poses needs --frame")?;
+            let t = read_trajectory(poses, args.format, args.times.as_deref())?;
+            let n = t.len();
+            (t, AxisConvention::from(frame), 0.0, vec![false; n])
+        }
+        (None, Some(kind), Some(root)) => dataset_trajectory(args, kind, root)?,
+        _ => bail!("give either --poses (with --frame) or --dataset with --root"),
+    };
+    let labels = labels_for(args, &trajectory, axes, offset)?;
     write_atomic(&args.out, labels_csv::to_csv(&labels).as_bytes())?;
     let valid = labels.iter().filter(|l| l.status.is_valid()).count();
+    // a label of frame i rests on the registrations of frames i - k + 1 ..= i
+    let k = args.k.max(1);
+    let shaky: Vec<usize> = labels
+        .iter()
+        .filter(|l| l.status.is_valid())
+        .map(|l| l.frame)
+        .filter(|&i| (i.saturating_sub(k - 1)..=i).any(|j| degenerate.get(j).copied().unwrap_or(false)))
+        .collect();
     tracing::info!(labels = labels.len(), valid, out = %args.out.display(), "labels written");
-    #[allow(clippy::print_stderr)] // a one-line summary for the user
+    #[allow(clippy::print_stderr)] // a summary for the user
     {
         eprintln!(
             "wrote {} labels ({} valid) to {}",
@@ -266,6 +361,23 @@ pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
             valid,
             args.out.display()
         );
+        if !shaky.is_empty() {
+            eprintln!(
+                "warning: {} valid labels rest on a registration the odometry flagged degenerate \
+                 (frames {}); check them before training",
+                shaky.len(),
+                list_frames(&shaky)
+            );
+        }
     }
     Ok(())
+}
+
+/// `3, 4, 9, …` (the first eight).
+fn list_frames(frames: &[usize]) -> String {
+    let mut s: Vec<String> = frames.iter().take(8).map(ToString::to_string).collect();
+    if frames.len() > 8 {
+        s.push("…".into());
+    }
+    s.join(", ")
 }

@@ -35,7 +35,7 @@ enum Command {
     Drive(drive_cmd::DriveArgs),
     /// What a reader makes of one file (LiDAR scan or image), as JSON.
     Inspect(inspect_cmd::InspectArgs),
-    /// Pseudo steering labels (h2) from a pose file.
+    /// Pseudo steering labels (h2) from a pose file, or from a dataset scene (h1 odometry or its recorded poses).
     Label(label_cmd::LabelArgs),
     /// LiDAR odometry (h1): the pose of every sweep.
     Odometry(odometry_cmd::OdometryArgs),

@@ -526,4 +526,109 @@ fn pipeline_trains_and_tests_on_recorded_bags_without_a_closed_loop() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("data.test_scenes"), "{}", err(&o));
+
+    // `ssil label --dataset`: a scene of the bags labelled through odometry and through the
+    // recorded ground truth; both give one row per sweep and nearly the same angles.
+    let label = |from: &str, out: &Path| {
+        ssil(&[
+            "label",
+            "--dataset",
+            "mcap",
+            "--root",
+            s(&bags),
+            "--scene",
+            "0",
+            "--poses-from",
+            from,
+            "--vehicle",
+            "q7",
+            "--out",
+            s(out),
+        ])
+    };
+    let (by_odometry, by_truth) = (dir.0.join("odometry.csv"), dir.0.join("truth.csv"));
+    for (from, out) in [("odometry", &by_odometry), ("truth", &by_truth)] {
+        let o = label(from, out);
+        assert!(o.status.success(), "{from}: {}", err(&o));
+    }
+    let rows = |p: &Path| -> Vec<Vec<String>> {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_owned).collect())
+            .collect()
+    };
+    let (a, b) = (rows(&by_odometry), rows(&by_truth));
+    assert!(std::fs::read_to_string(&by_truth).unwrap().starts_with(
+        "frame,timestamp_s,curvature_per_m,wheel_angle_rad,steering_wheel_angle_rad,speed_mps,valid,reason\n"
+    ));
+    assert_eq!(a.len(), b.len());
+    assert!(a.len() >= 40, "{} frames", a.len());
+    let sw = |r: &Vec<String>| r[4].parse::<f64>().ok();
+    let diffs: Vec<f64> = a
+        .iter()
+        .zip(&b)
+        .filter_map(|(x, y)| Some((sw(x)? - sw(y)?).abs()))
+        .collect();
+    // the drive starts from standstill: only its first second is stationary (or has no
+    // predecessor), in both files
+    for r in a.iter().chain(&b).filter(|r| r[6] == "false") {
+        let frame: usize = r[0].parse().unwrap();
+        assert!(
+            frame < 10 && (r[7].starts_with("stationary") || r[7].starts_with("no predecessor")),
+            "{r:?}"
+        );
+    }
+    assert!(
+        diffs.len() + 10 >= a.len(),
+        "valid in both: {} of {}",
+        diffs.len(),
+        a.len()
+    );
+    let mut sorted = diffs.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert!(
+        sorted[sorted.len() / 2] < 0.05,
+        "median |odometry − truth| {} rad",
+        sorted[sorted.len() / 2]
+    );
+    // a sequence without scenes, both sources at once, a missing root: errors that say what to do
+    let o = ssil(&[
+        "label",
+        "--dataset",
+        "kitti",
+        "--root",
+        s(&bags),
+        "--vehicle",
+        "q7",
+        "--out",
+        s(&by_truth),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("--poses"), "{}", err(&o));
+    let o = ssil(&[
+        "label",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bags),
+        "--poses",
+        s(&by_truth),
+        "--vehicle",
+        "q7",
+        "--out",
+        s(&by_truth),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", err(&o));
+    let o = ssil(&[
+        "label",
+        "--dataset",
+        "mcap",
+        "--vehicle",
+        "q7",
+        "--out",
+        s(&by_truth),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", err(&o));
 }
