@@ -1,18 +1,107 @@
-//! `ssil inspect FILE`: what a reader makes of one file, as JSON (for checks on real data).
+//! `ssil inspect FILE`: what a reader makes of one file, as JSON (for checks on real data);
+//! `ssil inspect --dataset D --root R [--scene S]`: a dataset's scenes, and what the frames of
+//! one scene carry.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
-use clap::Args;
-use dataset::LidarScan;
+use clap::{Args, ValueEnum as _};
+use dataset::{Frame, LidarScan};
 use serde_json::{Value, json};
 use spatial::AxisConvention;
+
+use crate::odometry_cmd::{ScanDataset, open_driving, scene_index};
 
 /// Arguments of `ssil inspect`.
 #[derive(Debug, Args)]
 pub struct InspectArgs {
     /// A nuScenes `.pcd.bin`, a KITTI velodyne `.bin`, a `.pcd`, a `.jpg`/`.png` image or an `.mcap` bag.
-    pub file: PathBuf,
+    #[arg(required_unless_present = "dataset", conflicts_with = "dataset")]
+    pub file: Option<PathBuf>,
+    /// Summarise a dataset instead of a file: nuscenes, a2d2, mcap or synthetic.
+    #[arg(long, value_enum, requires = "root")]
+    pub dataset: Option<ScanDataset>,
+    /// Dataset root (or bag), with `--dataset`.
+    #[arg(long, requires = "dataset")]
+    pub root: Option<PathBuf>,
+    /// With `--dataset`: also load the first, middle and last frame of this scene (name or
+    /// 0-based index) and say what each carries.
+    #[arg(long, requires = "dataset")]
+    pub scene: Option<String>,
+    /// nuScenes version folder, with `--dataset nuscenes`.
+    #[arg(long, default_value = "v1.0-trainval")]
+    pub nuscenes_version: String,
+}
+
+/// What one loaded frame carries.
+fn frame_summary(f: &Frame) -> Value {
+    json!({
+        "timestamp_s": f.timestamp.to_string(),
+        "lidar": f.lidar.as_ref().map(|l| json!({
+            "points": l.len(),
+            "axes": format!("{:?}", l.axes()),
+            "ring": l.ring().is_some(),
+            "per_point_time": l.time_offset_s().is_some(),
+            "intensity": l.intensity().is_some(),
+        })),
+        "camera": f.camera.as_ref().map(|c| json!({ "width": c.image.width(), "height": c.image.height() })),
+        "vehicle_from_lidar": f.vehicle_from_lidar.is_some(),
+        "steering_wheel_angle_rad": f.steering_wheel_angle_rad,
+        "speed_mps": f.speed_mps,
+        "instruction": f.instruction.map(|i| i.name()),
+        "world_from_vehicle": f.world_from_vehicle.is_some(),
+    })
+}
+
+/// The dataset summary; `Err` after printing when a probed frame did not load.
+fn inspect_dataset(args: &InspectArgs, kind: ScanDataset, root: &Path) -> anyhow::Result<(Value, usize)> {
+    if matches!(kind, ScanDataset::Kitti | ScanDataset::PcdDir) {
+        let name = kind
+            .to_possible_value()
+            .map(|v| v.get_name().to_owned())
+            .unwrap_or_default();
+        bail!(
+            "--dataset {name}: a sequence of scans without scenes; inspect one scan with `ssil inspect FILE`"
+        );
+    }
+    let ds = open_driving(kind, root, &args.nuscenes_version)?;
+    let scenes: Vec<Value> = ds
+        .scenes()
+        .iter()
+        .map(|s| json!({ "name": s.name, "frames": s.frames, "warnings": s.warnings }))
+        .collect();
+    let mut v = json!({
+        "dataset": ds.kind(),
+        "root": root.display().to_string(),
+        "scenes": scenes,
+        "frames": ds.scenes().iter().map(|s| s.frames).sum::<usize>(),
+    });
+    let mut failed = 0;
+    if let Some(scene) = &args.scene {
+        let i = scene_index(ds.as_ref(), scene, root)?;
+        let n = ds.scenes()[i].frames;
+        let mut probes: Vec<usize> = [0, n / 2, n.saturating_sub(1)]
+            .into_iter()
+            .filter(|&f| f < n)
+            .collect();
+        probes.dedup();
+        let frames: Vec<Value> = probes
+            .iter()
+            .map(|&f| match ds.frame(i, f) {
+                Ok(frame) => {
+                    let mut s = frame_summary(&frame);
+                    s["frame"] = json!(f);
+                    s
+                }
+                Err(e) => {
+                    failed += 1;
+                    json!({ "frame": f, "error": e.to_string() })
+                }
+            })
+            .collect();
+        v["scene"] = json!({ "name": ds.scenes()[i].name, "probed_frames": frames });
+    }
+    Ok((v, failed))
 }
 
 fn scan_summary(scan: &LidarScan) -> Value {
@@ -95,10 +184,17 @@ fn summary_with(format: &str, mut v: Value) -> Value {
 
 /// Runs `ssil inspect`.
 pub fn run(args: &InspectArgs) -> anyhow::Result<()> {
-    let v = inspect(&args.file)?;
+    let (v, failed) = match (&args.file, args.dataset, &args.root) {
+        (Some(file), None, None) => (inspect(file)?, 0),
+        (None, Some(kind), Some(root)) => inspect_dataset(args, kind, root)?,
+        _ => bail!("give either FILE or --dataset with --root"),
+    };
     #[allow(clippy::print_stdout)]
     {
         println!("{v}");
+    }
+    if failed > 0 {
+        bail!("{failed} probed frames did not load (see their \"error\")");
     }
     Ok(())
 }

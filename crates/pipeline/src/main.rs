@@ -33,7 +33,7 @@ enum Command {
     CompareSteering(compare_cmd::CompareArgs),
     /// A trained network (or the expert) drives a town's evaluation routes: RC, DS, infractions.
     Drive(drive_cmd::DriveArgs),
-    /// What a reader makes of one file (LiDAR scan or image), as JSON.
+    /// What a reader makes of one file (LiDAR scan, image, bag), or a dataset's scenes and frames, as JSON.
     Inspect(inspect_cmd::InspectArgs),
     /// Pseudo steering labels (h2) from a pose file, or from a dataset scene (h1 odometry or its recorded poses).
     Label(label_cmd::LabelArgs),

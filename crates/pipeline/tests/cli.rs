@@ -593,6 +593,26 @@ fn pipeline_trains_and_tests_on_recorded_bags_without_a_closed_loop() {
         "median |odometry − truth| {} rad",
         sorted[sorted.len() / 2]
     );
+    // `ssil inspect --dataset`: both bags as scenes, and what three frames of one carry
+    let o = ssil(&["inspect", "--dataset", "mcap", "--root", s(&bags), "--scene", "1"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["scenes"].as_array().map(Vec::len), Some(2));
+    assert_eq!(v["scenes"][1]["frames"].as_u64(), Some(b.len() as u64));
+    let probed = v["scene"]["probed_frames"].as_array().unwrap();
+    assert_eq!(probed.len(), 3);
+    for f in probed {
+        assert!(f["lidar"]["points"].as_u64().unwrap() > 1000, "{f}");
+        assert_eq!(f["lidar"]["ring"], true);
+        assert!(f["camera"]["width"].as_u64().unwrap() > 0, "{f}");
+        assert!(f["steering_wheel_angle_rad"].is_f64(), "{f}");
+        assert_eq!(f["world_from_vehicle"], true);
+    }
+    let o = ssil(&["inspect", "--dataset", "kitti", "--root", s(&bags)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("ssil inspect FILE"), "{}", err(&o));
+    let o = ssil(&["inspect", s(&by_truth), "--dataset", "mcap", "--root", s(&bags)]);
+    assert_eq!(o.status.code(), Some(2), "{}", err(&o));
     // a sequence without scenes, both sources at once, a missing root: errors that say what to do
     let o = ssil(&[
         "label",
