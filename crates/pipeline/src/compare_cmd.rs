@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use crate::fsio::write_atomic;
 use crate::label_cmd::{Vehicle, vehicle_from_flags};
-use crate::odometry_cmd::{ScanDataset, open_driving, scene_index};
+use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving, scene_index};
 use crate::scene_odometry;
 
 /// Arguments of `ssil compare-steering`.
@@ -29,9 +29,9 @@ pub struct CompareArgs {
     /// Scene name or 0-based index.
     #[arg(long, default_value = "0")]
     pub scene: String,
-    /// nuScenes version folder.
-    #[arg(long, default_value = "v1.0-trainval")]
-    pub nuscenes_version: String,
+    /// Reader settings (nuScenes version, MCAP topics).
+    #[command(flatten)]
+    pub source: SourceOptions,
     /// Vehicle preset for the labels.
     #[arg(long, value_enum)]
     pub vehicle: Vehicle,
@@ -127,7 +127,7 @@ pub fn compare(pairs: &[(f64, f64, f64)], assumed_ratio: f64) -> anyhow::Result<
 /// Runs `ssil compare-steering`.
 pub fn run(args: &CompareArgs) -> anyhow::Result<()> {
     let vehicle = vehicle_from_flags(args.vehicle, args.wheelbase_m, args.steering_ratio, None)?;
-    let ds = open_driving(args.dataset, &args.root, &args.nuscenes_version)?;
+    let ds = open_driving(args.dataset, &args.root, &args.source)?;
     let scene = scene_index(ds.as_ref(), &args.scene, &args.root)?;
     let so = scene_odometry::run(ds.as_ref(), scene, OdometryConfig::default())?;
     let offset = so.vehicle_from_lidar.map_or(0.0, |v| v.translation.x);

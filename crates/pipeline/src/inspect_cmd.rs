@@ -10,7 +10,7 @@ use dataset::{Frame, LidarScan};
 use serde_json::{Value, json};
 use spatial::AxisConvention;
 
-use crate::odometry_cmd::{ScanDataset, open_driving, scene_index};
+use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving, scene_index};
 
 /// Arguments of `ssil inspect`.
 #[derive(Debug, Args)]
@@ -28,9 +28,9 @@ pub struct InspectArgs {
     /// 0-based index) and say what each carries.
     #[arg(long, requires = "dataset")]
     pub scene: Option<String>,
-    /// nuScenes version folder, with `--dataset nuscenes`.
-    #[arg(long, default_value = "v1.0-trainval")]
-    pub nuscenes_version: String,
+    /// Reader settings (nuScenes version, MCAP topics).
+    #[command(flatten)]
+    pub source: SourceOptions,
 }
 
 /// What one loaded frame carries.
@@ -64,7 +64,7 @@ fn inspect_dataset(args: &InspectArgs, kind: ScanDataset, root: &Path) -> anyhow
             "--dataset {name}: a sequence of scans without scenes; inspect one scan with `ssil inspect FILE`"
         );
     }
-    let ds = open_driving(kind, root, &args.nuscenes_version)?;
+    let ds = open_driving(kind, root, &args.source)?;
     let scenes: Vec<Value> = ds
         .scenes()
         .iter()

@@ -13,7 +13,7 @@ use spatial::{AxisConvention, Trajectory, text};
 
 use crate::fsio::{read_text, write_atomic};
 use crate::labels_csv;
-use crate::odometry_cmd::{ScanDataset, open_driving, scene_index};
+use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving, scene_index};
 use crate::scene_odometry;
 use lidar_odometry::OdometryConfig;
 
@@ -114,9 +114,9 @@ pub struct LabelArgs {
     /// Scene name or 0-based index, with `--dataset`.
     #[arg(long, default_value = "0")]
     pub scene: String,
-    /// nuScenes version folder, with `--dataset nuscenes`.
-    #[arg(long, default_value = "v1.0-trainval")]
-    pub nuscenes_version: String,
+    /// Reader settings (nuScenes version, MCAP topics).
+    #[command(flatten)]
+    pub source: SourceOptions,
     /// Poses of a `--dataset` scene: LiDAR odometry or the dataset's ground truth.
     #[arg(long, value_enum, default_value = "odometry")]
     pub poses_from: PosesFrom,
@@ -307,7 +307,7 @@ fn dataset_trajectory(
                 .unwrap_or_default()
         );
     }
-    let ds = open_driving(kind, root, &args.nuscenes_version)?;
+    let ds = open_driving(kind, root, &args.source)?;
     let scene = scene_index(ds.as_ref(), &args.scene, root)?;
     let name = ds.scenes()[scene].name.clone();
     let so = scene_odometry::run(ds.as_ref(), scene, OdometryConfig::default())?;

@@ -83,9 +83,9 @@ pub struct OdometryArgs {
     /// Scene (name or 0-based index) for multi-scene datasets (nuscenes, a2d2, mcap, synthetic).
     #[arg(long, default_value = "0")]
     pub scene: String,
-    /// nuScenes version folder.
-    #[arg(long, default_value = "v1.0-trainval")]
-    pub nuscenes_version: String,
+    /// Reader settings (nuScenes version, MCAP topics).
+    #[command(flatten)]
+    pub source: SourceOptions,
     /// Use only the first N scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
@@ -190,25 +190,75 @@ enum Source {
     Driving(Box<dyn dataset::DrivingDataset>, usize),
 }
 
+/// How the dataset readers are set up: the nuScenes version and an MCAP bag's topics.
+#[derive(Debug, Clone, Args)]
+pub struct SourceOptions {
+    /// nuScenes version folder (`--dataset nuscenes`).
+    #[arg(long, default_value = "v1.0-trainval")]
+    pub nuscenes_version: String,
+    /// An MCAP bag's stream topic or frame name, `KEY=VALUE`, repeatable (`--dataset mcap`).
+    /// Topic keys: lidar (PointCloud2), camera (CompressedImage), camera-raw (Image),
+    /// ground-truth (Odometry / PoseStamped / TF), steering, speed (TwistStamped / Odometry),
+    /// instruction, expert, tf-static; an empty value leaves the stream unread. Frame keys:
+    /// base-frame, world-frame. Defaults: what `ssil simulate` writes (`/lidar/points`,
+    /// `/camera/front/compressed`, `/ground_truth/odom`, …, `base_link`, `map`).
+    #[arg(long = "mcap", value_name = "KEY=VALUE")]
+    pub mcap: Vec<String>,
+}
+
+impl SourceOptions {
+    /// The MCAP reader's configuration: the project's defaults with `--mcap` applied.
+    ///
+    /// # Errors
+    /// On an entry without `=` or an unknown key.
+    pub fn mcap_config(&self) -> anyhow::Result<dataset_mcap::ReaderConfig> {
+        let mut c = dataset_mcap::ReaderConfig::ssil();
+        for entry in &self.mcap {
+            let Some((key, value)) = entry.split_once('=') else {
+                bail!("--mcap {entry}: expected KEY=VALUE");
+            };
+            let topic = (!value.is_empty()).then(|| value.to_owned());
+            let t = &mut c.topics;
+            match key {
+                "lidar" => t.lidar = topic,
+                "camera" => t.camera_compressed = topic,
+                "camera-raw" => t.camera_raw = topic,
+                "ground-truth" => t.ground_truth = topic,
+                "steering" => t.steering = topic,
+                "speed" => t.speed = topic,
+                "instruction" => t.instruction = topic,
+                "expert" => t.expert = topic,
+                "tf-static" => t.tf_static = topic,
+                "base-frame" => c.base_frame = value.to_owned(),
+                "world-frame" => c.world_frame = value.to_owned(),
+                other => bail!(
+                    "--mcap {entry}: unknown key `{other}` (lidar, camera, camera-raw, ground-truth, \
+                     steering, speed, instruction, expert, tf-static, base-frame, world-frame)"
+                ),
+            }
+        }
+        Ok(c)
+    }
+}
+
 /// Opens a multi-scene dataset for `--dataset nuscenes|a2d2|mcap|synthetic`.
 pub fn open_driving(
     kind: ScanDataset,
     root: &Path,
-    nuscenes_version: &str,
+    source: &SourceOptions,
 ) -> anyhow::Result<Box<dyn dataset::DrivingDataset>> {
     Ok(match kind {
         ScanDataset::Nuscenes => Box::new(dataset_nuscenes::NuscenesDataset::open(
             root,
-            dataset_nuscenes::NuscenesConfig::new(nuscenes_version),
+            dataset_nuscenes::NuscenesConfig::new(&source.nuscenes_version),
         )?),
         ScanDataset::A2d2 => Box::new(dataset_a2d2::A2d2Dataset::open(
             root,
             dataset_a2d2::A2d2Config::new(),
         )?),
-        ScanDataset::Mcap | ScanDataset::Synthetic => Box::new(dataset_mcap::McapDataset::open(
-            root,
-            dataset_mcap::ReaderConfig::ssil(),
-        )?),
+        ScanDataset::Mcap | ScanDataset::Synthetic => {
+            Box::new(dataset_mcap::McapDataset::open(root, source.mcap_config()?)?)
+        }
         other => bail!(
             "--dataset {other:?} has no scenes of driving frames (use nuscenes, a2d2, mcap or synthetic)"
         ),
@@ -239,7 +289,7 @@ impl Source {
                 Self::Pcd(PcdDir::open(&args.root, axes)?)
             }
             ScanDataset::Nuscenes | ScanDataset::A2d2 | ScanDataset::Mcap | ScanDataset::Synthetic => {
-                let ds = open_driving(args.dataset, &args.root, &args.nuscenes_version)?;
+                let ds = open_driving(args.dataset, &args.root, &args.source)?;
                 let scene = scene_index(ds.as_ref(), &args.scene, &args.root)?;
                 for w in &ds.scenes()[scene].warnings {
                     tracing::warn!(scene = %ds.scenes()[scene].name, "{w}");

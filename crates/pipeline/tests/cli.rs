@@ -608,6 +608,54 @@ fn pipeline_trains_and_tests_on_recorded_bags_without_a_closed_loop() {
         assert!(f["steering_wheel_angle_rad"].is_f64(), "{f}");
         assert_eq!(f["world_from_vehicle"], true);
     }
+    // `--mcap KEY=VALUE` picks a bag's topics: without the camera stream, no frame has one
+    let o = ssil(&[
+        "inspect",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bags),
+        "--scene",
+        "0",
+        "--mcap",
+        "camera=",
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let probed = v["scene"]["probed_frames"].as_array().unwrap();
+    assert!(
+        probed
+            .iter()
+            .all(|f| f["camera"].is_null() && f["lidar"]["points"].as_u64() > Some(1000))
+    );
+    let o = ssil(&[
+        "inspect",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bags),
+        "--mcap",
+        "lidar=/velodyne_points",
+    ]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        v["scenes"][0]["warnings"]
+            .to_string()
+            .contains("/velodyne_points"),
+        "{v}"
+    );
+    let o = ssil(&[
+        "inspect",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bags),
+        "--mcap",
+        "lidr=/x",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("unknown key `lidr`"), "{}", err(&o));
     let o = ssil(&["inspect", "--dataset", "kitti", "--root", s(&bags)]);
     assert_eq!(o.status.code(), Some(1));
     assert!(err(&o).contains("ssil inspect FILE"), "{}", err(&o));

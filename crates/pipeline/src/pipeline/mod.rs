@@ -50,7 +50,7 @@ use self::learn::{INTERRUPTED, Policy, STEPS_BEFORE_INTERRUPT, TrainingDrive};
 use self::samples::{FrameIndexSummary, FrameTable};
 use self::stage::Done;
 use crate::fsio::{read_text, write_atomic};
-use crate::odometry_cmd::{ScanDataset, open_driving};
+use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving};
 use crate::simulate_cmd::{RunSummary, SimulateArgs, sim_vehicle, simulate, town_spec};
 
 /// Arguments of `ssil pipeline`.
@@ -73,9 +73,9 @@ pub struct PipelineArgs {
     /// The dataset's folder (or a bag / folder of bags for `mcap`).
     #[arg(long, requires = "dataset")]
     pub root: Option<PathBuf>,
-    /// nuScenes version folder.
-    #[arg(long, default_value = "v1.0-trainval")]
-    pub nuscenes_version: String,
+    /// Reader settings (nuScenes version, MCAP topics).
+    #[command(flatten)]
+    pub source: SourceOptions,
     /// Stop as if interrupted after this many training steps (shows and tests resuming).
     #[arg(long, hide = true)]
     pub interrupt_after_steps: Option<u64>,
@@ -146,7 +146,7 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
 
     let data = match (args.dataset, &args.root) {
         (None, _) => synthetic(&cfg, &out)?,
-        (Some(kind), Some(root)) => recorded(kind, root, &args.nuscenes_version, &cfg, &out)?,
+        (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, &out)?,
         (Some(_), None) => anyhow::bail!("--dataset needs --root"),
     };
 
@@ -348,7 +348,7 @@ fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
             std::slice::from_ref(hash),
         )?;
         let labels = stage::run(&name, &out.join(&name), &key, |ctx| {
-            let ds = samples::open_bag(bag, Reference::Lidar)?;
+            let ds = samples::open_bag(bag, Reference::Lidar, dataset_mcap::ReaderConfig::ssil())?;
             labels::run(&ds, 0, &cfg.labels.odometry, &cfg.labels.k, &vehicle, &ctx.dir)
         })?;
         say_labels(&name, &labels);
@@ -425,14 +425,14 @@ fn default_test_scenes(kind: ScanDataset) -> Option<Vec<String>> {
 fn recorded(
     kind: ScanDataset,
     root: &Path,
-    nuscenes_version: &str,
+    source: &SourceOptions,
     cfg: &PipelineConfig,
     out: &Path,
 ) -> anyhow::Result<Prepared> {
-    let ds = open_driving(kind, root, nuscenes_version)?;
+    let ds = open_driving(kind, root, source)?;
     let mcap = kind
         .is_mcap()
-        .then(|| samples::open_bag(root, Reference::Lidar))
+        .then(|| samples::open_bag(root, Reference::Lidar, source.mcap_config()?))
         .transpose()?;
     let vehicle_name = cfg.data.vehicle.clone().unwrap_or_else(|| {
         if kind == ScanDataset::Nuscenes {
@@ -474,7 +474,7 @@ fn recorded(
         (
             format!("{kind:?}"),
             root_id.display().to_string(),
-            nuscenes_version.to_owned(),
+            format!("{} {:?}", source.nuscenes_version, source.mcap),
             scenes[i].clone(),
             ds.scenes()[i].frames,
         )
@@ -573,7 +573,7 @@ fn bag_frames_stage(
         scene,
         &(hash, format!("{reference:?}").to_lowercase()),
         |dir| {
-            let ds = samples::open_bag(bag, reference)?;
+            let ds = samples::open_bag(bag, reference, dataset_mcap::ReaderConfig::ssil())?;
             let expert = |i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad));
             samples::extract(&ds, 0, &expert, INPUT, dir)
         },

@@ -150,12 +150,12 @@ impl FrameTable {
 }
 
 /// Opens one of our simulated bags with the stream that defines its frames: the LiDAR for
-/// training drives (so frame `i` is odometry pose `i`), the camera for camera-only drives.
+/// training drives (so frame `i` is odometry pose `i`), the camera for camera-only drives;
+/// `config`: the topics (the project's own, or a user's `--mcap` choices).
 ///
 /// # Errors
 /// When the bag cannot be read.
-pub fn open_bag(bag: &Path, reference: Reference) -> anyhow::Result<McapDataset> {
-    let mut config = ReaderConfig::ssil();
+pub fn open_bag(bag: &Path, reference: Reference, mut config: ReaderConfig) -> anyhow::Result<McapDataset> {
     config.reference = reference;
     if reference != Reference::Lidar {
         config.topics.lidar = None;
