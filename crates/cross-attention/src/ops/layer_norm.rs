@@ -7,7 +7,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernel::{self, ROW_BLOCK, Real, dispatch_float};
+use super::kernel::{self, ROW_BLOCK, Real, dispatch_float, vectorized};
 
 /// `y = (x − mean) / sqrt(var + eps) · gamma + beta` over the last dimension.
 #[derive(Debug, Clone, Copy)]
@@ -22,17 +22,46 @@ struct LayerNormBwdOp {
     eps: f64,
 }
 
+/// Partial sums per lane: a row's sums are taken in 8 interleaved lanes added in a fixed order
+/// (so they vectorise and stay deterministic).
+const LANES: usize = 8;
+
+#[inline(always)]
+fn lane_total<T: Real>(acc: [T; LANES]) -> T {
+    let mut s = T::zero();
+    for a in acc {
+        s += a;
+    }
+    s
+}
+
+#[inline(always)]
 fn moments<T: Real>(x: &[T], eps: f64) -> (T, T) {
     let n = T::from_f64(x.len() as f64);
-    let mut s = T::zero();
-    for &v in x {
+    let mut acc = [T::zero(); LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    let mut s = lane_total(acc);
+    for &v in chunks.remainder() {
         s += v;
     }
     let mean = s / n;
-    let mut q = T::zero();
-    for &v in x {
-        let c = v - mean;
-        q += c * c;
+    let mut acc = [T::zero(); LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            let d = v - mean;
+            *a += d * d;
+        }
+    }
+    let mut q = lane_total(acc);
+    for &v in chunks.remainder() {
+        let d = v - mean;
+        q += d * d;
     }
     let var = q / n;
     (mean, T::one() / (var + T::from_f64(eps)).sqrt_())
@@ -44,12 +73,17 @@ pub(crate) fn forward<T: Real>(x: &[T], gamma: &[T], beta: &[T], eps: f64) -> Ve
     out.par_chunks_mut(d * ROW_BLOCK)
         .zip(x.par_chunks(d * ROW_BLOCK))
         .for_each(|(o, xs)| {
-            for (orow, xrow) in o.chunks_exact_mut(d).zip(xs.chunks_exact(d)) {
-                let (mean, rstd) = moments(xrow, eps);
-                for (((o, &x), &g), &b) in orow.iter_mut().zip(xrow).zip(gamma).zip(beta) {
-                    *o = (x - mean) * rstd * g + b;
-                }
-            }
+            vectorized(
+                #[inline(always)]
+                || {
+                    for (orow, xrow) in o.chunks_exact_mut(d).zip(xs.chunks_exact(d)) {
+                        let (mean, rstd) = moments(xrow, eps);
+                        for (((o, &x), &g), &b) in orow.iter_mut().zip(xrow).zip(gamma).zip(beta) {
+                            *o = (x - mean) * rstd * g + b;
+                        }
+                    }
+                },
+            );
         });
     out
 }
@@ -68,29 +102,54 @@ pub(crate) fn backward<T: Real>(x: &[T], gamma: &[T], dy: &[T], eps: f64) -> Vec
         .map(|((dxs, xs), dys)| {
             let mut dg = vec![T::zero(); d];
             let mut db = vec![T::zero(); d];
-            for ((dxrow, xrow), dyrow) in dxs
-                .chunks_exact_mut(d)
-                .zip(xs.chunks_exact(d))
-                .zip(dys.chunks_exact(d))
-            {
-                let (mean, rstd) = moments(xrow, eps);
-                let mut s1 = T::zero();
-                let mut s2 = T::zero();
-                for j in 0..d {
-                    let xhat = (xrow[j] - mean) * rstd;
-                    let dyg = dyrow[j] * gamma[j];
-                    s1 += dyg;
-                    s2 += dyg * xhat;
-                    dg[j] += dyrow[j] * xhat;
-                    db[j] += dyrow[j];
-                }
-                let m1 = s1 / n;
-                let m2 = s2 / n;
-                for j in 0..d {
-                    let xhat = (xrow[j] - mean) * rstd;
-                    dxrow[j] = rstd * (dyrow[j] * gamma[j] - m1 - xhat * m2);
-                }
-            }
+            vectorized(
+                #[inline(always)]
+                || {
+                    for ((dxrow, xrow), dyrow) in dxs
+                        .chunks_exact_mut(d)
+                        .zip(xs.chunks_exact(d))
+                        .zip(dys.chunks_exact(d))
+                    {
+                        let (mean, rstd) = moments(xrow, eps);
+                        let (mut a1, mut a2) = ([T::zero(); LANES], [T::zero(); LANES]);
+                        let term = |x: T, dy: T, g: T| {
+                            let dyg = dy * g;
+                            (dyg, dyg * ((x - mean) * rstd))
+                        };
+                        let (cx, cy, cg) = (
+                            xrow.chunks_exact(LANES),
+                            dyrow.chunks_exact(LANES),
+                            gamma.chunks_exact(LANES),
+                        );
+                        let (rx, ry, rg) = (cx.remainder(), cy.remainder(), cg.remainder());
+                        for ((x8, y8), g8) in cx.zip(cy).zip(cg) {
+                            for l in 0..LANES {
+                                let (t1, t2) = term(x8[l], y8[l], g8[l]);
+                                a1[l] += t1;
+                                a2[l] += t2;
+                            }
+                        }
+                        let (mut s1, mut s2) = (lane_total(a1), lane_total(a2));
+                        for ((&x, &dy), &g) in rx.iter().zip(ry).zip(rg) {
+                            let (t1, t2) = term(x, dy, g);
+                            s1 += t1;
+                            s2 += t2;
+                        }
+                        for (((&x, &dy), dg), db) in
+                            xrow.iter().zip(dyrow).zip(dg.iter_mut()).zip(db.iter_mut())
+                        {
+                            *dg += dy * ((x - mean) * rstd);
+                            *db += dy;
+                        }
+                        let m1 = s1 / n;
+                        let m2 = s2 / n;
+                        for (((dx, &x), &dy), &g) in dxrow.iter_mut().zip(xrow).zip(dyrow).zip(gamma) {
+                            let xhat = (x - mean) * rstd;
+                            *dx = rstd * (dy * g - m1 - xhat * m2);
+                        }
+                    }
+                },
+            );
             (dg, db)
         })
         .collect();
