@@ -190,12 +190,26 @@ enum Source {
     Driving(Box<dyn dataset::DrivingDataset>, usize),
 }
 
-/// How the dataset readers are set up: the nuScenes version and an MCAP bag's topics.
+/// Which nuScenes LIDAR_TOP records become frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum NuscenesFrames {
+    /// The annotated key frames, 2 Hz.
+    Keyframes,
+    /// Every sweep, ~20 Hz.
+    Sweeps,
+}
+
+/// How the dataset readers are set up: the nuScenes version and frames, an MCAP bag's topics.
 #[derive(Debug, Clone, Args)]
 pub struct SourceOptions {
     /// nuScenes version folder (`--dataset nuscenes`).
     #[arg(long, default_value = "v1.0-trainval")]
     pub nuscenes_version: String,
+    /// nuScenes frames (`--dataset nuscenes`): the annotated key frames (2 Hz, each with its own
+    /// CAM_FRONT key frame) or every LIDAR_TOP sweep (~20 Hz, each with the CAM_FRONT image
+    /// nearest in time within 50 ms).
+    #[arg(long, value_enum, default_value = "keyframes")]
+    pub nuscenes_frames: NuscenesFrames,
     /// An MCAP bag's stream topic or frame name, `KEY=VALUE`, repeatable (`--dataset mcap`).
     /// Topic keys: lidar (PointCloud2), camera (CompressedImage), camera-raw (Image),
     /// ground-truth (Odometry / PoseStamped / TF), steering, speed (TwistStamped / Odometry),
@@ -248,10 +262,14 @@ pub fn open_driving(
     source: &SourceOptions,
 ) -> anyhow::Result<Box<dyn dataset::DrivingDataset>> {
     Ok(match kind {
-        ScanDataset::Nuscenes => Box::new(dataset_nuscenes::NuscenesDataset::open(
-            root,
-            dataset_nuscenes::NuscenesConfig::new(&source.nuscenes_version),
-        )?),
+        ScanDataset::Nuscenes => {
+            let mut config = dataset_nuscenes::NuscenesConfig::new(&source.nuscenes_version);
+            config.frames = match source.nuscenes_frames {
+                NuscenesFrames::Keyframes => dataset_nuscenes::FrameSelection::KeyFrames,
+                NuscenesFrames::Sweeps => dataset_nuscenes::FrameSelection::Sweeps,
+            };
+            Box::new(dataset_nuscenes::NuscenesDataset::open(root, config)?)
+        }
         ScanDataset::A2d2 => Box::new(dataset_a2d2::A2d2Dataset::open(
             root,
             dataset_a2d2::A2d2Config::new(),

@@ -438,6 +438,50 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     );
 }
 
+/// The reader settings parse on every command that reads data, and a missing nuScenes root is
+/// an error naming it (the frame selection itself is tested in `dataset-nuscenes`).
+#[test]
+fn reader_settings_parse_and_a_missing_root_is_named() {
+    let dir = TempDir::new("reader-settings");
+    let root = dir.0.join("no-nuscenes-here");
+    for cmd in ["odometry", "label", "compare-steering", "inspect"] {
+        let mut args = vec![
+            cmd,
+            "--dataset",
+            "nuscenes",
+            "--root",
+            s(&root),
+            "--nuscenes-frames",
+            "sweeps",
+        ];
+        if cmd != "inspect" {
+            args.extend(["--out", s(&dir.0)]);
+        }
+        if cmd == "label" || cmd == "compare-steering" {
+            args.extend(["--vehicle", "zoe"]);
+        }
+        let o = ssil(&args);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{cmd}: {e}");
+        assert!(e.contains("no-nuscenes-here"), "{cmd}: {e}");
+        let o = ssil(&[
+            cmd,
+            "--dataset",
+            "nuscenes",
+            "--root",
+            s(&root),
+            "--nuscenes-frames",
+            "all",
+        ]);
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "{cmd}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}
+
 #[test]
 fn simulate_rejects_unknown_towns() {
     let dir = TempDir::new("simulate");

@@ -474,7 +474,10 @@ fn recorded(
         (
             format!("{kind:?}"),
             root_id.display().to_string(),
-            format!("{} {:?}", source.nuscenes_version, source.mcap),
+            format!(
+                "{} {:?} {:?}",
+                source.nuscenes_version, source.nuscenes_frames, source.mcap
+            ),
             scenes[i].clone(),
             ds.scenes()[i].frames,
         )
