@@ -13,9 +13,8 @@
 //! tiles whose size depends on the shape only, and each tile is one single-threaded faer
 //! product on a pool thread, which then cleans its vector state (faer's AVX-512 kernels leave
 //! the upper register halves dirty). The inner dimension is never split and the tiles do not
-//! depend on the thread count, so a result does not either. `Aᵀ B` products with more rows
-//! than columns (a weight gradient `dYᵀ X` of a widening layer) run as the transposed problem
-//! and are transposed into place. Single products at the attention block's shapes on 2 cores
+//! depend on the thread count, so a result does not either. Deep `Aᵀ B` products (weight
+//! gradients `dYᵀ X` over a batch's tokens) run as `A B` on a transposed copy of one operand. Single products at the attention block's shapes on 2 cores
 //! run at 200–290 GFLOP/s this way (PyTorch's MKL: ≈ 300; faer's own split: 120–260).
 
 use faer::{Accum, MatMut, MatRef, Par};
@@ -161,6 +160,9 @@ impl Threads {
     }
 }
 
+/// The depth from which a pooled `Aᵀ B` product runs as `A B` on a transposed copy.
+const TN_MIN_DEPTH: usize = 512;
+
 /// Destination rows per tile of a pooled product: a function of the row count only (not of
 /// the thread count), so results stay independent of the pool. Below 128 rows the product is
 /// not tiled by rows (see [`matmul_into_strided`]).
@@ -232,13 +234,39 @@ pub fn matmul_into_strided<T: Field>(
         }
         return;
     }
-    if lhs.transposed && !rhs.transposed && m > n {
-        // `Aᵀ B` with more rows than columns runs at ~150 GFLOP/s where the transposed problem
-        // `(Bᵀ A)ᵀ` runs at ~200 (2 cores, 1024 × 2048 × 256, the transpose included):
-        // compute that into a scratch matrix and transpose it into place.
-        let mut t = vec![<T as candle_core::WithDType>::from_f64(0.0); n * m];
-        matmul_into_strided(&mut t, m, rhs.t(), lhs.t(), false, threads);
-        transpose_into(dst, dst_row_stride, &t, n, m, accumulate);
+    if lhs.transposed && !rhs.transposed && lhs.ncols() >= TN_MIN_DEPTH {
+        // `Aᵀ B` (a weight gradient `dYᵀ X`, depth = the batch's tokens): faer reads the
+        // unpacked right operand one depth step per row, `n` floats apart, and with a deep
+        // product runs ~25 % slower than on `A B` (2 cores, AVX2, 256 × 2048 × 1024: 80–98
+        // against 100–130 GFLOP/s). Transposing one operand into a scratch matrix makes it
+        // `A B`; of the two ways, the one that copies less: `A` (depth × m), or `B`
+        // (depth × n) with the result (n × m) transposed into place.
+        let k = lhs.ncols();
+        let stored = RowMajor {
+            transposed: false,
+            ..lhs
+        }; // A as stored: (k, m)
+        if k * m <= k * n + n * m {
+            let mut a = crate::scratch::take::<T>(m * k);
+            transpose_into(&mut a, k, stored.data, stored.row_stride, k, m, false);
+            matmul_into_strided(
+                dst,
+                dst_row_stride,
+                RowMajor::new(&a, m, k),
+                rhs,
+                accumulate,
+                threads,
+            );
+            crate::scratch::give(a);
+        } else {
+            let mut b = crate::scratch::take::<T>(n * k);
+            transpose_into(&mut b, k, rhs.data, rhs.row_stride, k, n, false);
+            let mut t = crate::scratch::take::<T>(n * m);
+            matmul_into_strided(&mut t, m, RowMajor::new(&b, n, k), stored, false, threads);
+            transpose_into(dst, dst_row_stride, &t, m, n, m, accumulate);
+            crate::scratch::give(b);
+            crate::scratch::give(t);
+        }
         return;
     }
     let tile = row_tile(m);
@@ -251,18 +279,22 @@ pub fn matmul_into_strided<T: Field>(
         });
 }
 
-/// `dst (+)= srcᵀ`: `src` row-major `(rows, cols)`, `dst` `(cols, rows)` with rows
-/// `dst_row_stride` apart; in parallel over blocks of destination rows, cache-blocked.
+/// `dst (+)= srcᵀ`: `src` row-major `(rows, cols)` with rows `src_row_stride` apart, `dst`
+/// `(cols, rows)` with rows `dst_row_stride` apart; in parallel over blocks of destination
+/// rows, cache-blocked.
 fn transpose_into<T: Field>(
     dst: &mut [T],
     dst_row_stride: usize,
     src: &[T],
+    src_row_stride: usize,
     rows: usize,
     cols: usize,
     accumulate: bool,
 ) {
     const B: usize = 32;
-    dst.par_chunks_mut(B * dst_row_stride)
+    let len = (cols - 1) * dst_row_stride + rows;
+    dst[..len]
+        .par_chunks_mut(B * dst_row_stride)
         .enumerate()
         .for_each(|(bi, block)| {
             let j0 = bi * B;
@@ -272,7 +304,7 @@ fn transpose_into<T: Field>(
                 for j in j0..j1 {
                     let out = &mut block[(j - j0) * dst_row_stride..][..rows];
                     for i in i0..i1 {
-                        let v = src[i * cols + j];
+                        let v = src[i * src_row_stride + j];
                         out[i] = if accumulate { out[i] + v } else { v };
                     }
                 }
@@ -343,7 +375,13 @@ mod tests {
     /// that take faer's small-matrix path and its blocked one, against a naive triple loop in f64.
     #[test]
     fn products_match_a_naive_product_for_every_transpose_size_and_mode() {
-        for (m, k, n) in [(3, 5, 4), (64, 64, 64), (700, 256, 96), (300, 1024, 70)] {
+        for (m, k, n) in [
+            (3, 5, 4),
+            (64, 64, 64),
+            (700, 256, 96),
+            (300, 1024, 70),
+            (160, 640, 200),
+        ] {
             for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
                 let a = seeded(m * k, 1);
                 let b = seeded(k * n, 2);
@@ -412,6 +450,52 @@ mod tests {
                 two.iter().zip(&other).all(|(x, y)| x.to_bits() == y.to_bits()),
                 "{threads} threads differ from 2"
             );
+        }
+    }
+
+    /// A deep `Aᵀ B` on the pool (run as `A B` on a transposed copy, either operand) reads
+    /// strided operands and writes a strided destination like the plain product of copies.
+    #[test]
+    fn deep_transposed_products_read_and_write_column_blocks() {
+        let (k, width) = (600, 300);
+        let a = seeded(k * width, 9);
+        let b = seeded(k * width, 10);
+        for (m, n) in [(130, 250), (250, 130)] {
+            let copy = |src: &[f32], cols: usize| -> Vec<f32> {
+                (0..k)
+                    .flat_map(|p| src[p * width + 7..][..cols].to_vec())
+                    .collect()
+            };
+            let (ac, bc) = (copy(&a, m), copy(&b, n));
+            let mut want = vec![0.0f32; m * n];
+            matmul_into(
+                &mut want,
+                RowMajor::new(&ac, k, m).t(),
+                RowMajor::new(&bc, k, n),
+                false,
+                Threads::One,
+            );
+            let mut dst = seeded(m * (n + 5), 11);
+            let before = dst.clone();
+            matmul_into_strided(
+                &mut dst,
+                n + 5,
+                RowMajor::with_stride(&a[7..], k, m, width).t(),
+                RowMajor::with_stride(&b[7..], k, n, width),
+                true,
+                Threads::Pool(2),
+            );
+            for i in 0..m {
+                for j in 0..n + 5 {
+                    let (got, old) = (dst[i * (n + 5) + j], before[i * (n + 5) + j]);
+                    if j < n {
+                        let w = old + want[i * n + j];
+                        assert!((got - w).abs() < 1e-3, "{m}×{n} ({i}, {j}): {got} vs {w}");
+                    } else {
+                        assert_eq!(got.to_bits(), old.to_bits(), "{m}×{n} ({i}, {j}) touched");
+                    }
+                }
+            }
         }
     }
 
