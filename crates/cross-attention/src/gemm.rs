@@ -160,8 +160,11 @@ impl Threads {
     }
 }
 
-/// The depth from which a pooled `Aᵀ B` product runs as `A B` on a transposed copy.
+/// The depth from which a pooled `Aᵀ B` product may run as `A B` on a transposed copy.
 const TN_MIN_DEPTH: usize = 512;
+
+/// The width (the columns the copied operand's product spans) from which that copy pays.
+const TN_MIN_WIDTH: usize = 512;
 
 /// Destination rows per tile of a pooled product: a function of the row count only (not of
 /// the thread count), so results stay independent of the pool. Below 128 rows the product is
@@ -239,26 +242,25 @@ pub fn matmul_into_strided<T: Field>(
         // unpacked right operand one depth step per row, `n` floats apart, and with a deep
         // product runs ~25 % slower than on `A B` (2 cores, AVX2, 256 × 2048 × 1024: 80–98
         // against 100–130 GFLOP/s). Transposing one operand into a scratch matrix makes it
-        // `A B`; of the two ways, the one that copies less: `A` (depth × m), or `B`
-        // (depth × n) with the result (n × m) transposed into place.
+        // `A B`: `A` (depth × m), or `B` (depth × n) with the result (n × m) transposed into
+        // place, whichever copies less. A copy costs about 0.8 ns per element (a 2048 × 256
+        // transpose: 0.4 ms), so it pays only when the product is wide: at 256 × 2048 × 256
+        // the two ways measure the same and the product stays as it is.
         let k = lhs.ncols();
         let stored = RowMajor {
             transposed: false,
             ..lhs
         }; // A as stored: (k, m)
         if k * m <= k * n + n * m {
-            let mut a = crate::scratch::take::<T>(m * k);
-            transpose_into(&mut a, k, stored.data, stored.row_stride, k, m, false);
-            matmul_into_strided(
-                dst,
-                dst_row_stride,
-                RowMajor::new(&a, m, k),
-                rhs,
-                accumulate,
-                threads,
-            );
-            crate::scratch::give(a);
-        } else {
+            if n >= TN_MIN_WIDTH {
+                let mut a = crate::scratch::take::<T>(m * k);
+                transpose_into(&mut a, k, stored.data, stored.row_stride, k, m, false);
+                let a_rows = RowMajor::new(&a, m, k);
+                matmul_into_strided(dst, dst_row_stride, a_rows, rhs, accumulate, threads);
+                crate::scratch::give(a);
+                return;
+            }
+        } else if m >= TN_MIN_WIDTH {
             let mut b = crate::scratch::take::<T>(n * k);
             transpose_into(&mut b, k, rhs.data, rhs.row_stride, k, n, false);
             let mut t = crate::scratch::take::<T>(n * m);
@@ -266,8 +268,8 @@ pub fn matmul_into_strided<T: Field>(
             transpose_into(dst, dst_row_stride, &t, m, n, m, accumulate);
             crate::scratch::give(b);
             crate::scratch::give(t);
+            return;
         }
-        return;
     }
     let tile = row_tile(m);
     dst.par_chunks_mut(tile * dst_row_stride)
@@ -457,10 +459,10 @@ mod tests {
     /// strided operands and writes a strided destination like the plain product of copies.
     #[test]
     fn deep_transposed_products_read_and_write_column_blocks() {
-        let (k, width) = (600, 300);
+        let (k, width) = (600, 600);
         let a = seeded(k * width, 9);
         let b = seeded(k * width, 10);
-        for (m, n) in [(130, 250), (250, 130)] {
+        for (m, n) in [(130, 550), (550, 130)] {
             let copy = |src: &[f32], cols: usize| -> Vec<f32> {
                 (0..k)
                     .flat_map(|p| src[p * width + 7..][..cols].to_vec())
