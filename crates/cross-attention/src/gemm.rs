@@ -13,9 +13,10 @@
 //! tiles whose size depends on the shape only, and each tile is one single-threaded faer
 //! product on a pool thread, which then cleans its vector state (faer's AVX-512 kernels leave
 //! the upper register halves dirty). The inner dimension is never split and the tiles do not
-//! depend on the thread count, so a result does not either. Deep `Aᵀ B` products (weight
-//! gradients `dYᵀ X` over a batch's tokens) run as `A B` on a transposed copy of one operand. Single products at the attention block's shapes on 2 cores
-//! run at 200–290 GFLOP/s this way (PyTorch's MKL: ≈ 300; faer's own split: 120–260).
+//! depend on the thread count, so a result does not either. Deep, wide `Aᵀ B` products
+//! (weight gradients `dYᵀ X` over a batch's tokens) run as `A B` on a transposed copy of one
+//! operand. Single products at the attention block's shapes on 2 cores run at 200–290
+//! GFLOP/s this way on AVX-512 (PyTorch's MKL: ≈ 300; faer's own split: 120–260).
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -247,10 +248,11 @@ pub fn matmul_into_strided<T: Field>(
         // transpose: 0.4 ms), so it pays only when the product is wide: at 256 × 2048 × 256
         // the two ways measure the same and the product stays as it is.
         let k = lhs.ncols();
+        // A as stored: (k, m)
         let stored = RowMajor {
             transposed: false,
             ..lhs
-        }; // A as stored: (k, m)
+        };
         if k * m <= k * n + n * m {
             if n >= TN_MIN_WIDTH {
                 let mut a = crate::scratch::take::<T>(m * k);

@@ -445,15 +445,12 @@ fn reader_settings_parse_and_a_missing_root_is_named() {
     let dir = TempDir::new("reader-settings");
     let root = dir.0.join("no-nuscenes-here");
     for cmd in ["odometry", "label", "compare-steering", "inspect"] {
-        let mut args = vec![
-            cmd,
-            "--dataset",
-            "nuscenes",
-            "--root",
-            s(&root),
-            "--nuscenes-frames",
-            "sweeps",
-        ];
+        let with_frames = |frames| {
+            let mut args = vec![cmd, "--dataset", "nuscenes", "--root", s(&root)];
+            args.extend(["--nuscenes-frames", frames]);
+            args
+        };
+        let mut args = with_frames("sweeps");
         if cmd != "inspect" {
             args.extend(["--out", s(&dir.0)]);
         }
@@ -464,21 +461,9 @@ fn reader_settings_parse_and_a_missing_root_is_named() {
         let e = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{cmd}: {e}");
         assert!(e.contains("no-nuscenes-here"), "{cmd}: {e}");
-        let o = ssil(&[
-            cmd,
-            "--dataset",
-            "nuscenes",
-            "--root",
-            s(&root),
-            "--nuscenes-frames",
-            "all",
-        ]);
-        assert_eq!(
-            o.status.code(),
-            Some(2),
-            "{cmd}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        let o = ssil(&with_frames("all"));
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {e}");
     }
 }
 

@@ -474,10 +474,8 @@ fn recorded(
         (
             format!("{kind:?}"),
             root_id.display().to_string(),
-            format!(
-                "{} {:?} {:?}",
-                source.nuscenes_version, source.nuscenes_frames, source.mcap
-            ),
+            // every reader setting, so a new one cannot be left out of the key
+            format!("{source:?}"),
             scenes[i].clone(),
             ds.scenes()[i].frames,
         )
