@@ -294,7 +294,10 @@ mod tests {
     }
 
     fn values(t: &Tensor) -> Vec<f64> {
-        t.flatten_all().and_then(|t| t.to_vec1()).expect("values")
+        t.flatten_all()
+            .and_then(|t| t.to_dtype(DType::F64))
+            .and_then(|t| t.to_vec1())
+            .expect("values")
     }
 
     fn assert_close(a: &Tensor, b: &Tensor, what: &str) {
@@ -312,6 +315,7 @@ mod tests {
         for (i, (_, var)) in vm.data().lock().expect("vars").iter().enumerate() {
             let noise = random(var.dims(), 1000 + i as u64)
                 .affine(0.3, 0.0)
+                .and_then(|t| t.to_dtype(var.dtype()))
                 .expect("noise");
             var.set(&(var.as_tensor() + noise).expect("sum")).expect("set");
         }
@@ -376,6 +380,93 @@ mod tests {
                 checked += 1;
             }
             assert_eq!(checked, if cross { 20 } else { 17 });
+        }
+    }
+
+    /// At sizes whose buffers go through [`crate::scratch`]: a block's second training step,
+    /// run after every pooled buffer was overwritten with NaN, gives the first step's output
+    /// and parameter gradients bit for bit (every taken buffer is written before it is read);
+    /// and an input that is not a variable gets no gradient while the parameters get the same
+    /// ones as with a variable input.
+    #[test]
+    fn pooled_buffers_are_written_before_they_are_read() {
+        // 2 × 128 tokens × 256: every activation is at least `scratch::MIN_LEN` values
+        let c = BlockConfig {
+            d_model: 256,
+            n_heads: 4,
+            mlp_hidden: 512,
+        };
+        for cross in [false, true] {
+            let vm = VarMap::new();
+            let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+            let to_f32 = |t: Tensor| t.to_dtype(DType::F32).expect("f32");
+            let x = to_f32(random(&[2, 128, 256], 11));
+            let ctx = to_f32(random(&[2, 128, 256], 12));
+            let weights = to_f32(random(&[2, 128, 256], 13));
+            let self_block = SelfAttentionBlock::new(&c, vb.pp("s")).expect("block");
+            let cross_block = CrossAttentionBlock::new(&c, vb.pp("c")).expect("block");
+            perturb(&vm);
+            let step = |x: &Tensor, ctx: &Tensor| {
+                let y = if cross {
+                    cross_block.forward(x, ctx)
+                } else {
+                    self_block.forward(x)
+                }
+                .expect("forward");
+                let grads = (&y * &weights)
+                    .and_then(|t| t.sum_all())
+                    .and_then(|l| l.backward())
+                    .expect("backward");
+                (values(&y), grads)
+            };
+            let vars: Vec<Var> = vm.data().lock().expect("vars").values().cloned().collect();
+            let grads_of = |g: &candle_core::backprop::GradStore| -> Vec<Vec<f64>> {
+                vars.iter()
+                    .filter_map(|v| g.get(v.as_tensor()).map(values))
+                    .collect()
+            };
+            let (y1, g1) = step(&x, &ctx);
+            assert!(
+                g1.get(&x).is_none() && g1.get(&ctx).is_none(),
+                "inputs got gradients"
+            );
+            crate::scratch::poison();
+            let (y2, g2) = step(&x, &ctx);
+            assert!(
+                y1.iter().all(|v| v.is_finite()),
+                "cross {cross}: output not finite"
+            );
+            assert_eq!(y1, y2, "cross {cross}: output after the pool was poisoned");
+            let (p1, p2) = (grads_of(&g1), grads_of(&g2));
+            assert_eq!(
+                p1.len(),
+                if cross { 18 } else { 16 },
+                "cross {cross}: parameter gradients"
+            );
+            assert_eq!(
+                p1, p2,
+                "cross {cross}: parameter gradients after the pool was poisoned"
+            );
+            // the same parameter gradients when the inputs are variables (which get theirs)
+            let (xv, cv) = (
+                Var::from_tensor(&x).expect("x"),
+                Var::from_tensor(&ctx).expect("ctx"),
+            );
+            let (_, g3) = step(xv.as_tensor(), cv.as_tensor());
+            assert!(
+                g3.get(xv.as_tensor()).is_some(),
+                "cross {cross}: no input gradient"
+            );
+            assert_eq!(
+                g3.get(cv.as_tensor()).is_some(),
+                cross,
+                "cross {cross}: context gradient"
+            );
+            assert_eq!(
+                grads_of(&g3),
+                p1,
+                "cross {cross}: parameter gradients with variable inputs"
+            );
         }
     }
 }

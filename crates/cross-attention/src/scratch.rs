@@ -7,8 +7,11 @@
 //! another. The kernels that own such buffers for the length of a step (a layer stack's kept
 //! activations, gradients handed between layers, packed inputs) give them back here when done
 //! and take them from here on the next step (`driving-net`'s convolution stack: PilotNet's
-//! forward 44–51 → 39–43 ms, medians of 20 steps in 3 interleaved runs). The attention block
-//! does not use it: the same change there measured no gain.
+//! forward 44–51 → 39–43 ms, medians of 20 steps in 3 interleaved runs). The transformer
+//! blocks take their kept activations and backward temporaries from here too, and the dense
+//! layers and attention kernels their outputs (with products that overwrite instead of
+//! accumulating onto zeroed or bias-filled buffers): the self-attention block's training step
+//! went from 114–129 to 104–117 ms (medians of 30 steps, 4 interleaved runs, 2 threads).
 //!
 //! [`take`] returns a buffer whose contents are **unspecified** (values of an earlier use), so
 //! a caller must write every element before reading it; [`take_zeroed`] clears it first. Only
@@ -81,6 +84,21 @@ pub fn give_storage(s: CpuStorage) {
         CpuStorage::F32(v) => give(v),
         CpuStorage::F64(v) => give(v),
         _ => {}
+    }
+}
+
+/// Overwrites every pooled buffer with NaN: a test that runs a kernel after this fails if the
+/// kernel reads a taken buffer before writing it.
+#[cfg(test)]
+pub(crate) fn poison() {
+    if let Ok(mut pool) = POOL.lock() {
+        for s in pool.iter_mut() {
+            match s {
+                CpuStorage::F32(v) => v.fill(f32::NAN),
+                CpuStorage::F64(v) => v.fill(f64::NAN),
+                _ => {}
+            }
+        }
     }
 }
 

@@ -59,11 +59,16 @@ pub(crate) fn forward_kernel<T: Real + Field>(
         head_dim: d,
     } = dims;
     let w = dims.width();
-    let mut out = vec![T::zero(); batch * n * w];
-    let mut p = vec![T::zero(); batch * heads * n * m];
     if batch * n * m * w == 0 {
-        return (out, p);
+        return (
+            vec![T::zero(); batch * n * w],
+            vec![T::zero(); batch * heads * n * m],
+        );
     }
+    // Every value is written below: each head's product overwrites its columns of `out`, and
+    // the softmax its rows of `p`.
+    let mut out = crate::scratch::take::<T>(batch * n * w);
+    let mut p = crate::scratch::take::<T>(batch * heads * n * m);
     out.par_chunks_mut(n * w)
         .zip(p.par_chunks_mut(heads * n * m))
         .enumerate()
@@ -109,12 +114,14 @@ pub(crate) fn backward_kernel<T: Real + Field>(
         head_dim: d,
     } = dims;
     let w = dims.width();
-    let mut dq = vec![T::zero(); batch * n * w];
-    let mut dk = vec![T::zero(); batch * m * w];
-    let mut dv = vec![T::zero(); batch * m * w];
     if batch * n * m * w == 0 {
-        return (dq, dk, dv);
+        let zeros = |len| vec![T::zero(); len];
+        return (zeros(batch * n * w), zeros(batch * m * w), zeros(batch * m * w));
     }
+    // Every value is written below (each head's products overwrite its columns).
+    let mut dq = crate::scratch::take::<T>(batch * n * w);
+    let mut dk = crate::scratch::take::<T>(batch * m * w);
+    let mut dv = crate::scratch::take::<T>(batch * m * w);
     dq.par_chunks_mut(n * w)
         .zip(dk.par_chunks_mut(m * w))
         .zip(dv.par_chunks_mut(m * w))

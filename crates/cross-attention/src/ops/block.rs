@@ -22,6 +22,7 @@ use super::dense::{forward as dense_forward, pool};
 use super::kernel::{self, Real, add_in_place, column_sums, relu_mask_in_place};
 use super::layer_norm::{backward as ln_backward, forward as ln_forward};
 use crate::gemm::{Field, RowMajor, matmul_into};
+use crate::scratch::{give, take};
 
 /// Where each parameter lies in the flat parameter vector.
 #[derive(Debug, Clone)]
@@ -86,8 +87,9 @@ struct BlockDims {
     eps: f64,
 }
 
-/// The forward's intermediates, kept for the backward.
-struct Saved<T> {
+/// The forward's intermediates, kept for the backward; their buffers go back to
+/// [`crate::scratch`] when the graph holding them is dropped, for the next step's forward.
+struct Saved<T: WithDType> {
     /// `LN_q(x)`, and `LN_kv(c)` for cross-attention.
     hq: Vec<T>,
     hkv: Option<Vec<T>>,
@@ -98,6 +100,25 @@ struct Saved<T> {
     x1: Vec<T>,
     h2: Vec<T>,
     f: Vec<T>,
+}
+
+impl<T: WithDType> Drop for Saved<T> {
+    fn drop(&mut self) {
+        let Self {
+            hq,
+            hkv,
+            q,
+            k,
+            v,
+            o,
+            x1,
+            h2,
+            f,
+        } = self;
+        for buffer in [hq, q, k, v, o, x1, h2, f].into_iter().chain(hkv.as_mut()) {
+            give(std::mem::take(buffer));
+        }
+    }
 }
 
 fn block_forward<T: Real + Field>(
@@ -141,13 +162,13 @@ fn block_forward<T: Real + Field>(
 }
 
 /// The backward of a dense layer `y = x Wᵀ + b` (`x` `(rows, in)`, `w` `(out, in)`, `dy`
-/// `(rows, out)`): writes `dW`, `db` and adds `dy · W` into `dx` (when given).
+/// `(rows, out)`): writes `dW`, `db` and `dy · W` into `dx` (added to it when `accumulate`).
 fn dense_backward<T: Real + Field>(
     x: &[T],
     w: &[T],
     dy: &[T],
     (dw, db): (&mut [T], &mut [T]),
-    dx: Option<&mut [T]>,
+    (dx, accumulate): (&mut [T], bool),
 ) {
     let out = db.len();
     let input = w.len() / out;
@@ -155,40 +176,50 @@ fn dense_backward<T: Real + Field>(
     let g = RowMajor::new(dy, rows, out);
     matmul_into(dw, g.t(), RowMajor::new(x, rows, input), false, pool());
     db.copy_from_slice(&column_sums(dy, out));
-    if let Some(dx) = dx {
-        matmul_into(dx, g, RowMajor::new(w, out, input), true, pool());
-    }
+    matmul_into(dx, g, RowMajor::new(w, out, input), accumulate, pool());
 }
 
-/// A layer norm's backward: adds `dx` into `dx_acc`, writes `dγ`, `dβ`.
+/// A layer norm's backward: writes `dγ`, `dβ` and adds `dx` into `dx_acc` (when given).
 fn ln_backward_into<T: Real>(
     x: &[T],
     gamma: &[T],
     dy: &[T],
     eps: f64,
-    dx_acc: &mut [T],
+    dx_acc: Option<&mut [T]>,
     (dg, db): (&mut [T], &mut [T]),
 ) {
     let d = gamma.len();
     let rows = x.len() / d;
     let packed = ln_backward(x, gamma, dy, eps);
-    add_in_place(dx_acc, &packed[..rows * d]);
+    if let Some(dx_acc) = dx_acc {
+        add_in_place(dx_acc, &packed[..rows * d]);
+    }
     dg.copy_from_slice(&packed[rows * d..(rows + 1) * d]);
     db.copy_from_slice(&packed[(rows + 1) * d..]);
+    give(packed);
 }
 
-/// `(dx, dctx, dθ)` from `dy` (`p`: the attention weights of the forward).
+/// Which input gradients the caller needs (candle asks for none of an input that is neither
+/// a variable nor computed from one).
+#[derive(Debug, Clone, Copy)]
+struct Wanted {
+    dx: bool,
+    dctx: bool,
+}
+
+/// `(dx, dctx, dθ)` from `dy` (`p`: the attention weights of the forward); `dx` and `dctx`
+/// only where `wanted`.
 #[allow(clippy::too_many_arguments)] // the block's inputs, its saved state and the gradient
 fn block_backward<T: Real + Field>(
-    x: &[T],
-    ctx: Option<&[T]>,
+    (x, ctx): (&[T], Option<&[T]>),
     theta: &[T],
     lay: &ParamLayout,
     dims: BlockDims,
     s: &Saved<T>,
     p: &[T],
     dy: &[T],
-) -> (Vec<T>, Option<Vec<T>>, Vec<T>) {
+    wanted: Wanted,
+) -> (Option<Vec<T>>, Option<Vec<T>>, Vec<T>) {
     let g = |p| lay.get(theta, p);
     let mut dtheta = vec![T::zero(); lay.len()];
     // Two disjoint parameter gradients at once.
@@ -201,88 +232,118 @@ fn block_backward<T: Real + Field>(
             (first, second)
         }};
     }
-    let d = dims.attn.width();
+    // Every temporary below comes from the scratch pool with unspecified contents and is
+    // written whole (a product that overwrites, or a copy) before it is read.
     // MLP: y = x1 + fc2(f), f = relu(fc1(h2)).
-    let mut df = vec![T::zero(); s.f.len()];
-    dense_backward(&s.f, g(Param::W2), dy, pair!(Param::W2, Param::B2), Some(&mut df));
+    let mut df = take::<T>(s.f.len());
+    dense_backward(
+        &s.f,
+        g(Param::W2),
+        dy,
+        pair!(Param::W2, Param::B2),
+        (&mut df, false),
+    );
     relu_mask_in_place(&mut df, &s.f);
-    let mut dh2 = vec![T::zero(); s.h2.len()];
+    let mut dh2 = take::<T>(s.h2.len());
     dense_backward(
         &s.h2,
         g(Param::W1),
         &df,
         pair!(Param::W1, Param::B1),
-        Some(&mut dh2),
+        (&mut dh2, false),
     );
-    drop(df);
-    let mut dx1 = dy.to_vec();
+    give(df);
+    let mut dx1 = take::<T>(dy.len());
+    dx1.copy_from_slice(dy);
     ln_backward_into(
         &s.x1,
         g(Param::Norm2W),
         &dh2,
         dims.eps,
-        &mut dx1,
+        Some(&mut dx1),
         pair!(Param::Norm2W, Param::Norm2B),
     );
-    drop(dh2);
+    give(dh2);
     // Attention: x1 = x + out(o).
-    let mut d_o = vec![T::zero(); s.o.len()];
+    let mut d_o = take::<T>(s.o.len());
     dense_backward(
         &s.o,
         g(Param::Wo),
         &dx1,
         pair!(Param::Wo, Param::Bo),
-        Some(&mut d_o),
+        (&mut d_o, false),
     );
     let scale = 1.0 / (dims.attn.head_dim as f64).sqrt();
     let (dq, dk, dv) = backward_kernel((&s.q, &s.k, &s.v), p, &d_o, dims.attn, scale);
-    drop(d_o);
-    let mut dhq = vec![T::zero(); s.hq.len()];
+    give(d_o);
+    let mut dhq = take::<T>(s.hq.len());
     dense_backward(
         &s.hq,
         g(Param::Wq),
         &dq,
         pair!(Param::Wq, Param::Bq),
-        Some(&mut dhq),
+        (&mut dhq, false),
     );
+    give(dq);
+    // Self-attention: keys and values come from `LN(x)` too, so their input gradients add
+    // into `dhq`; cross-attention: into the context's own.
     let kv_in = s.hkv.as_deref().unwrap_or(&s.hq);
-    let mut dhkv_own = s.hkv.as_ref().map(|h| vec![T::zero(); h.len()]);
+    let mut dhkv_own = s.hkv.as_ref().map(|h| take::<T>(h.len()));
     {
-        let dhkv = dhkv_own.as_deref_mut().unwrap_or(&mut dhq);
+        let (dhkv, first) = match dhkv_own.as_deref_mut() {
+            Some(own) => (own, false),
+            None => (&mut dhq[..], true),
+        };
         dense_backward(
             kv_in,
             g(Param::Wk),
             &dk,
             pair!(Param::Wk, Param::Bk),
-            Some(&mut *dhkv),
+            (&mut *dhkv, first),
         );
-        dense_backward(kv_in, g(Param::Wv), &dv, pair!(Param::Wv, Param::Bv), Some(dhkv));
+        dense_backward(
+            kv_in,
+            g(Param::Wv),
+            &dv,
+            pair!(Param::Wv, Param::Bv),
+            (dhkv, true),
+        );
     }
+    give(dk);
+    give(dv);
     let mut dx = dx1;
     ln_backward_into(
         x,
         g(Param::NormQW),
         &dhq,
         dims.eps,
-        &mut dx,
+        wanted.dx.then_some(&mut dx[..]),
         pair!(Param::NormQW, Param::NormQB),
     );
+    give(dhq);
     let dctx = match (ctx, dhkv_own) {
         (Some(c), Some(dhkv)) => {
-            let mut dc = vec![T::zero(); c.len()];
+            let mut dc = wanted.dctx.then(|| vec![T::zero(); c.len()]);
             ln_backward_into(
                 c,
                 g(Param::NormKvW),
                 &dhkv,
                 dims.eps,
-                &mut dc,
+                dc.as_deref_mut(),
                 pair!(Param::NormKvW, Param::NormKvB),
             );
-            Some(dc)
+            give(dhkv);
+            dc
         }
         _ => None,
     };
-    debug_assert_eq!(dx.len(), dims.attn.batch * dims.attn.queries * d);
+    debug_assert_eq!(dx.len(), dims.attn.batch * dims.attn.queries * dims.attn.width());
+    let dx = if wanted.dx {
+        Some(dx)
+    } else {
+        give(dx);
+        None
+    };
     (dx, dctx, dtheta)
 }
 
@@ -310,7 +371,8 @@ impl BlockOp {
             .ok_or_else(|| candle_core::Error::Msg(format!("{name}: forward run twice")))
     }
 
-    /// `(dx, dctx, dθ)` as tensors shaped like the inputs.
+    /// `(dx, dctx, dθ)` as tensors shaped like the inputs; `dx` and `dctx` only for an input
+    /// that tracks its graph (candle would otherwise zero and add a gradient nobody reads).
     fn grads(
         &self,
         name: &'static str,
@@ -318,7 +380,11 @@ impl BlockOp {
         ctx: Option<&Tensor>,
         theta: &Tensor,
         grad: &Tensor,
-    ) -> candle_core::Result<(Tensor, Option<Tensor>, Tensor)> {
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Tensor)> {
+        let wanted = Wanted {
+            dx: x.track_op(),
+            dctx: ctx.is_some_and(Tensor::track_op),
+        };
         let saved = self
             .saved
             .lock()
@@ -355,21 +421,22 @@ impl BlockOp {
                     None => None,
                 };
                 let (dx, dc, dt) = block_backward::<$t>(
-                    kernel::contiguous(name, xs, xl)?,
-                    c,
+                    (kernel::contiguous(name, xs, xl)?, c),
                     kernel::contiguous(name, ts, tl)?,
                     &self.lay,
                     self.dims,
                     $saved,
                     kernel::contiguous(name, ps, pl)?,
                     kernel::contiguous(name, gs, gl)?,
+                    wanted,
                 );
                 let dc = match (dc, &ctx) {
                     (Some(dc), Some(c)) => Some(Tensor::from_vec(dc, c.shape(), device)?),
                     _ => None,
                 };
                 Ok((
-                    Tensor::from_vec(dx, x.shape(), device)?,
+                    dx.map(|dx| Tensor::from_vec(dx, x.shape(), device))
+                        .transpose()?,
                     dc,
                     Tensor::from_vec(dt, theta.shape(), device)?,
                 ))
@@ -411,7 +478,7 @@ impl CustomOp2 for SelfBlockOp {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let (dx, _, dt) = self.0.grads(self.name(), x, None, theta, grad)?;
-        Ok((Some(dx), Some(dt)))
+        Ok((dx, Some(dt)))
     }
 }
 
@@ -441,7 +508,7 @@ impl CustomOp3 for CrossBlockOp {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (dx, dc, dt) = self.0.grads(self.name(), x, Some(ctx), theta, grad)?;
-        Ok((Some(dx), dc, Some(dt)))
+        Ok((dx, dc, Some(dt)))
     }
 }
 

@@ -1,8 +1,8 @@
 //! A dense layer `act(x Wᵀ + b)` as one graph node with its own backward.
 //!
-//! The forward fills the output rows with the bias and accumulates `x Wᵀ` onto them with one
-//! faer product ([`crate::gemm`]), then clamps in place for the ReLU: one output buffer, no
-//! zeroed product tensor and no copy. The backward computes `dx = dY·W`, `dW = dYᵀ·x` (faer,
+//! The forward writes `x Wᵀ` with one product ([`crate::gemm`]) into a buffer from
+//! [`crate::scratch`], then adds the bias and clamps for the ReLU in one parallel pass: one
+//! output buffer, no zeroed product tensor and no copy. The backward computes `dx = dY·W`, `dW = dYᵀ·x` (faer,
 //! into the returned buffers) and `db = Σ dY` directly. Compared with composing candle's
 //! reshape, matmul, broadcast-add and ReLU, this saves the per-node gradient buffers candle's
 //! backprop allocates and accumulates for every intermediate tensor.
@@ -10,7 +10,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Storage, Tensor, WithDType};
 
 use super::bias_act::bias_act_backward;
-use super::kernel::{self, Real, dispatch_float, relu_in_place};
+use super::kernel::{self, Real, add_bias_in_place, dispatch_float};
 use crate::gemm::{Field, RowMajor, Threads, matmul_into};
 
 struct DenseOp {
@@ -30,18 +30,17 @@ pub(crate) fn forward<T: Real + Field>(x: &[T], w: &[T], b: &[T], relu: bool) ->
     if out_dim == 0 {
         return Vec::new();
     }
-    // The bias in every row, written once (a zeroed buffer would be written twice).
-    let mut y = b.repeat(rows);
+    // The product overwrites a pooled buffer whole, then one parallel pass adds the bias and
+    // clamps (filling the bias first and accumulating onto it was a serial pass more).
+    let mut y = crate::scratch::take::<T>(rows * out_dim);
     matmul_into(
         &mut y,
         RowMajor::new(x, rows, in_dim),
         RowMajor::new(w, out_dim, in_dim).t(),
-        true,
+        false,
         pool(),
     );
-    if relu {
-        relu_in_place(&mut y);
-    }
+    add_bias_in_place(&mut y, b, relu);
     y
 }
 

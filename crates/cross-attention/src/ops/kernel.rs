@@ -52,18 +52,27 @@ pub(crate) fn vectorized<R>(f: impl FnOnce() -> R) -> R {
     pulp::Arch::new().dispatch(f)
 }
 
-/// `v = max(v, 0)` element-wise (branch-free, so it vectorises).
-pub(crate) fn relu_in_place<T: WithDType>(v: &mut [T]) {
-    v.par_chunks_mut(1 << 14).for_each(|v| {
-        vectorized(
-            #[inline(always)]
-            || {
-                for x in v {
-                    *x = if *x < T::zero() { T::zero() } else { *x };
-                }
-            },
-        );
-    });
+/// `y[r][j] = act(y[r][j] + b[j])` over rows of `b.len()` values, ReLU when `relu`: the
+/// bias and activation of a product written in place, in one parallel pass.
+pub(crate) fn add_bias_in_place<T: WithDType>(y: &mut [T], b: &[T], relu: bool) {
+    let n = b.len();
+    if n == 0 {
+        return;
+    }
+    y.par_chunks_mut(n * ROW_BLOCK.max((1 << 14) / n))
+        .for_each(|rows| {
+            vectorized(
+                #[inline(always)]
+                || {
+                    for row in rows.chunks_exact_mut(n) {
+                        for (v, &bj) in row.iter_mut().zip(b) {
+                            let s = *v + bj;
+                            *v = if relu && s < T::zero() { T::zero() } else { s };
+                        }
+                    }
+                },
+            );
+        });
 }
 
 /// `g = 0` wherever the ReLU output `f` is not positive (the ReLU's backward, in place).

@@ -69,7 +69,8 @@ fn moments<T: Real>(x: &[T], eps: f64) -> (T, T) {
 
 pub(crate) fn forward<T: Real>(x: &[T], gamma: &[T], beta: &[T], eps: f64) -> Vec<T> {
     let d = gamma.len();
-    let mut out = vec![T::zero(); x.len()];
+    // every value is written below
+    let mut out = crate::scratch::take::<T>(x.len());
     out.par_chunks_mut(d * ROW_BLOCK)
         .zip(x.par_chunks(d * ROW_BLOCK))
         .for_each(|(o, xs)| {
@@ -93,8 +94,10 @@ pub(crate) fn backward<T: Real>(x: &[T], gamma: &[T], dy: &[T], eps: f64) -> Vec
     let d = gamma.len();
     let rows = x.len() / d;
     let n = T::from_f64(d as f64);
-    let mut out = vec![T::zero(); (rows + 2) * d];
+    // dx is written whole below; dγ and dβ are sums from zero
+    let mut out = crate::scratch::take::<T>((rows + 2) * d);
     let (dx, params) = out.split_at_mut(rows * d);
+    params.fill(T::zero());
     let partials: Vec<(Vec<T>, Vec<T>)> = dx
         .par_chunks_mut(d * ROW_BLOCK)
         .zip(x.par_chunks(d * ROW_BLOCK))
