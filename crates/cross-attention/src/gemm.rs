@@ -1,30 +1,77 @@
-//! Matrix products written straight into caller-owned buffers, through faer's matmul.
+//! Matrix products written straight into caller-owned buffers.
 //!
 //! The custom ops (dense layers, attention, `driving-net`'s convolution) use this instead of
 //! candle's `matmul` inside their kernels: candle allocates and zeroes a new tensor per product
 //! and spreads every product over the thread pool, which inside a per-image or per-sample
 //! parallel task means nested scheduling, an extra copy of every result and an allocation per
-//! block. faer's views over plain slices give AVX-512/AVX2 kernels (runtime-dispatched) with
-//! accumulation into an existing buffer (`dW += colsᵀ · dY` with no temporary), strided
-//! operands and destinations (one head's columns of a token-major tensor, read and written in
-//! place) and a caller-chosen parallelism.
+//! block. Products here take views over plain slices with accumulation into an existing
+//! buffer (`dW += colsᵀ · dY` with no temporary), strided operands and destinations (one
+//! head's columns of a token-major tensor, read and written in place) and a caller-chosen
+//! parallelism.
 //!
-//! A product on the pool is split here, not by faer: the destination's rows are cut into
-//! tiles whose size depends on the shape only, and each tile is one single-threaded faer
-//! product on a pool thread, which then cleans its vector state (faer's AVX-512 kernels leave
-//! the upper register halves dirty). The inner dimension is never split and the tiles do not
-//! depend on the thread count, so a result does not either. Deep, wide `Aᵀ B` products
-//! (weight gradients `dYᵀ X` over a batch's tokens) run as `A B` on a transposed copy of one
-//! operand. Single products at the attention block's shapes on 2 cores run at 200–290
-//! GFLOP/s this way on AVX-512 (PyTorch's MKL: ≈ 300; faer's own split: 120–260).
+//! A product on the pool is split here: the destination's rows are cut into tiles whose size
+//! depends on the shape only, one task each; the inner dimension is never split, so a result
+//! does not depend on the thread count. For `f32` on a CPU with 8-lane vectors (AVX2 + FMA),
+//! a pooled product runs the crate's packed kernel (module `packed`: the right operand
+//! packed once, then the tiles); in the attention block's training step that measured 2–5 %
+//! faster than faer (paired steps, 2 threads), mostly from the weight gradients `dYᵀ X`,
+//! which faer ran at 60–75 % of its `A B` rate. Otherwise — `f64`, other CPUs, and every
+//! product on one thread (per image, per sample, per head) — faer runs it, and each tile is
+//! one single-threaded faer product that then cleans its vector state (faer's AVX-512
+//! kernels leave the upper register halves dirty); there deep, wide `Aᵀ B` products run as
+//! `A B` on a transposed copy of one operand.
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 /// The element types the products run on: candle's `f32`/`f64` that faer also knows.
-pub trait Field: candle_core::WithDType + faer::traits::ComplexField {}
+pub trait Field: candle_core::WithDType + faer::traits::ComplexField {
+    /// `dst (+)= lhs · rhs` by the crate's packed kernel ([`crate::packed`]) on the calling
+    /// thread or in `tile_rows` tiles over the pool; `false` (nothing done) where it has none
+    /// for this type and CPU.
+    #[doc(hidden)]
+    fn packed_product(
+        dst: &mut [Self],
+        dst_row_stride: usize,
+        lhs: RowMajor<'_, Self>,
+        rhs: RowMajor<'_, Self>,
+        accumulate: bool,
+        tile_rows: Option<usize>,
+    ) -> bool;
+}
 
-impl<T: candle_core::WithDType + faer::traits::ComplexField> Field for T {}
+impl Field for f32 {
+    fn packed_product(
+        dst: &mut [f32],
+        dst_row_stride: usize,
+        lhs: RowMajor<'_, f32>,
+        rhs: RowMajor<'_, f32>,
+        accumulate: bool,
+        tile_rows: Option<usize>,
+    ) -> bool {
+        crate::packed::product(
+            dst,
+            dst_row_stride,
+            lhs.strided(),
+            rhs.strided(),
+            accumulate,
+            tile_rows,
+        )
+    }
+}
+
+impl Field for f64 {
+    fn packed_product(
+        _: &mut [f64],
+        _: usize,
+        _: RowMajor<'_, f64>,
+        _: RowMajor<'_, f64>,
+        _: bool,
+        _: Option<usize>,
+    ) -> bool {
+        false
+    }
+}
 
 /// A row-major `(rows, cols)` matrix over a slice (rows `row_stride` elements apart),
 /// optionally read transposed.
@@ -127,6 +174,24 @@ impl<'a, T> RowMajor<'a, T> {
             MatRef::from_row_major_slice_with_stride(&self.data[..len], self.rows, self.cols, self.row_stride)
         };
         if self.transposed { m.transpose() } else { m }
+    }
+}
+
+impl<'a> RowMajor<'a, f32> {
+    /// The matrix as read, with its element strides.
+    fn strided(self) -> crate::packed::Strided<'a> {
+        let (rs, cs) = if self.transposed {
+            (1, self.row_stride)
+        } else {
+            (self.row_stride, 1)
+        };
+        crate::packed::Strided {
+            data: self.data,
+            rows: self.nrows(),
+            cols: self.ncols(),
+            rs,
+            cs,
+        }
     }
 }
 
@@ -238,6 +303,11 @@ pub fn matmul_into_strided<T: Field>(
         }
         return;
     }
+    let tile = row_tile(m);
+    if T::packed_product(dst, dst_row_stride, lhs, rhs, accumulate, Some(tile)) {
+        return;
+    }
+    // faer (f64, or a CPU without 8-lane vectors)
     if lhs.transposed && !rhs.transposed && lhs.ncols() >= TN_MIN_DEPTH {
         // `Aᵀ B` (a weight gradient `dYᵀ X`, depth = the batch's tokens): faer reads the
         // unpacked right operand one depth step per row, `n` floats apart, and with a deep
@@ -273,7 +343,6 @@ pub fn matmul_into_strided<T: Field>(
             return;
         }
     }
-    let tile = row_tile(m);
     dst.par_chunks_mut(tile * dst_row_stride)
         .enumerate()
         .for_each(|(i, block)| {

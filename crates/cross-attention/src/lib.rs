@@ -35,7 +35,8 @@
 //! block ([`SelfAttentionBlock`], [`CrossAttentionBlock`]) is one graph node
 //! ([`ops::transformer_block`]; candle's backprop otherwise zeroes and adds a gradient tensor
 //! for every input of every op), attention is fused per sample with heads as strided views,
-//! and every product goes through [`gemm`] (faer into the op's own buffers). The composite
+//! and every product goes through [`gemm`] (into the op's own buffers: a packed AVX2 kernel
+//! of this crate for pooled `f32` products, faer otherwise). The composite
 //! ops stay as the blocks' reference in the tests (same output and gradients to 1e-10).
 //!
 //! # What this crate does not do
@@ -51,6 +52,7 @@ pub mod gemm;
 pub mod instruction;
 mod linear;
 pub mod ops;
+mod packed;
 pub mod scratch;
 mod selection;
 mod self_attention;
