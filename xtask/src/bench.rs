@@ -245,7 +245,8 @@ fn net(root: &Path, args: &[String]) -> anyhow::Result<()> {
     }
     let rounds: usize = match flag(args, "--rounds") {
         Some(r) => r.parse().with_context(|| format!("--rounds {r}"))?,
-        None => 3,
+        // 5: on a shared 2-core machine 3 rounds let one slow spell decide a median
+        None => 5,
     };
     if rounds == 0 {
         bail!("--rounds must be at least 1");

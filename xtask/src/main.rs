@@ -26,7 +26,7 @@ tasks:
   bench net --peer torch [--rounds N]
                         our candle training steps against PyTorch on the CPU (venv under
                         target/, about 5 GB), 2 threads each, N interleaved rounds (default
-                        3): medians and ratios
+                        5): medians and ratios
   interop               check with the Python `mcap` + `mcap-ros2-support` readers (venv under
                         target/) that bags written by dataset-mcap decode there
   fuzz [--seconds N] [--target NAME]
