@@ -18,8 +18,7 @@
 //! which faer ran at 60–75 % of its `A B` rate. Otherwise — `f64`, other CPUs, and every
 //! product on one thread (per image, per sample, per head) — faer runs it, and each tile is
 //! one single-threaded faer product that then cleans its vector state (faer's AVX-512
-//! kernels leave the upper register halves dirty); there deep, wide `Aᵀ B` products run as
-//! `A B` on a transposed copy of one operand.
+//! kernels leave the upper register halves dirty).
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -226,12 +225,6 @@ impl Threads {
     }
 }
 
-/// The depth from which a pooled `Aᵀ B` product may run as `A B` on a transposed copy.
-const TN_MIN_DEPTH: usize = 512;
-
-/// The width (the columns the copied operand's product spans) from which that copy pays.
-const TN_MIN_WIDTH: usize = 512;
-
 /// Destination rows per tile of a pooled product: a function of the row count only (not of
 /// the thread count), so results stay independent of the pool. Below 128 rows the product is
 /// not tiled by rows (see [`matmul_into_strided`]).
@@ -308,80 +301,12 @@ pub fn matmul_into_strided<T: Field>(
         return;
     }
     // faer (f64, or a CPU without 8-lane vectors)
-    if lhs.transposed && !rhs.transposed && lhs.ncols() >= TN_MIN_DEPTH {
-        // `Aᵀ B` (a weight gradient `dYᵀ X`, depth = the batch's tokens): faer reads the
-        // unpacked right operand one depth step per row, `n` floats apart, and with a deep
-        // product runs ~25 % slower than on `A B` (2 cores, AVX2, 256 × 2048 × 1024: 80–98
-        // against 100–130 GFLOP/s). Transposing one operand into a scratch matrix makes it
-        // `A B`: `A` (depth × m), or `B` (depth × n) with the result (n × m) transposed into
-        // place, whichever copies less. A copy costs about 0.8 ns per element (a 2048 × 256
-        // transpose: 0.4 ms), so it pays only when the product is wide: at 256 × 2048 × 256
-        // the two ways measure the same and the product stays as it is.
-        let k = lhs.ncols();
-        // A as stored: (k, m)
-        let stored = RowMajor {
-            transposed: false,
-            ..lhs
-        };
-        if k * m <= k * n + n * m {
-            if n >= TN_MIN_WIDTH {
-                let mut a = crate::scratch::take::<T>(m * k);
-                transpose_into(&mut a, k, stored.data, stored.row_stride, k, m, false);
-                let a_rows = RowMajor::new(&a, m, k);
-                matmul_into_strided(dst, dst_row_stride, a_rows, rhs, accumulate, threads);
-                crate::scratch::give(a);
-                return;
-            }
-        } else if m >= TN_MIN_WIDTH {
-            let mut b = crate::scratch::take::<T>(n * k);
-            transpose_into(&mut b, k, rhs.data, rhs.row_stride, k, n, false);
-            let mut t = crate::scratch::take::<T>(n * m);
-            matmul_into_strided(&mut t, m, RowMajor::new(&b, n, k), stored, false, threads);
-            transpose_into(dst, dst_row_stride, &t, m, n, m, accumulate);
-            crate::scratch::give(b);
-            crate::scratch::give(t);
-            return;
-        }
-    }
     dst.par_chunks_mut(tile * dst_row_stride)
         .enumerate()
         .for_each(|(i, block)| {
             let r0 = i * tile;
             let r1 = (r0 + tile).min(m);
             product(block, dst_row_stride, lhs.rows(r0, r1), rhs, accumulate, Par::Seq);
-        });
-}
-
-/// `dst (+)= srcᵀ`: `src` row-major `(rows, cols)` with rows `src_row_stride` apart, `dst`
-/// `(cols, rows)` with rows `dst_row_stride` apart; in parallel over blocks of destination
-/// rows, cache-blocked.
-fn transpose_into<T: Field>(
-    dst: &mut [T],
-    dst_row_stride: usize,
-    src: &[T],
-    src_row_stride: usize,
-    rows: usize,
-    cols: usize,
-    accumulate: bool,
-) {
-    const B: usize = 32;
-    let len = (cols - 1) * dst_row_stride + rows;
-    dst[..len]
-        .par_chunks_mut(B * dst_row_stride)
-        .enumerate()
-        .for_each(|(bi, block)| {
-            let j0 = bi * B;
-            let j1 = (j0 + B).min(cols);
-            for i0 in (0..rows).step_by(B) {
-                let i1 = (i0 + B).min(rows);
-                for j in j0..j1 {
-                    let out = &mut block[(j - j0) * dst_row_stride..][..rows];
-                    for i in i0..i1 {
-                        let v = src[i * src_row_stride + j];
-                        out[i] = if accumulate { out[i] + v } else { v };
-                    }
-                }
-            }
         });
 }
 
@@ -445,9 +370,17 @@ mod tests {
     }
 
     /// Every transpose combination, replace and accumulate, one thread and the pool, at sizes
-    /// that take faer's small-matrix path and its blocked one, against a naive triple loop in f64.
+    /// that take faer's small-matrix path and its blocked one, against a naive triple loop in
+    /// f64; in `f32` (pooled products on the packed kernel where the CPU has it) and in `f64`
+    /// (always faer, so its row tiles stay tested).
     #[test]
     fn products_match_a_naive_product_for_every_transpose_size_and_mode() {
+        check_naive::<f32>(1e-3);
+        check_naive::<f64>(1e-9);
+    }
+
+    fn check_naive<T: super::Field>(tolerance: f64) {
+        let to = |v: Vec<f32>| -> Vec<T> { v.into_iter().map(|x| T::from_f64(f64::from(x))).collect() };
         for (m, k, n) in [
             (3, 5, 4),
             (64, 64, 64),
@@ -456,10 +389,10 @@ mod tests {
             (160, 640, 200),
         ] {
             for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
-                let a = seeded(m * k, 1);
-                let b = seeded(k * n, 2);
-                let at = |i: usize, p: usize| f64::from(if ta { a[p * m + i] } else { a[i * k + p] });
-                let bt = |p: usize, j: usize| f64::from(if tb { b[j * k + p] } else { b[p * n + j] });
+                let a = to(seeded(m * k, 1));
+                let b = to(seeded(k * n, 2));
+                let at = |i: usize, p: usize| (if ta { a[p * m + i] } else { a[i * k + p] }).to_f64();
+                let bt = |p: usize, j: usize| (if tb { b[j * k + p] } else { b[p * n + j] }).to_f64();
                 let lhs = if ta {
                     RowMajor::new(&a, k, m).t()
                 } else {
@@ -471,7 +404,7 @@ mod tests {
                     RowMajor::new(&b, k, n)
                 };
                 for (accumulate, threads) in [(false, Threads::One), (true, Threads::Pool(2))] {
-                    let init = seeded(m * n, 3);
+                    let init = to(seeded(m * n, 3));
                     let mut got = init.clone();
                     matmul_into(&mut got, lhs, rhs, accumulate, threads);
                     let mut worst = 0.0f64;
@@ -479,14 +412,15 @@ mod tests {
                         for j in 0..n {
                             let mut want: f64 = (0..k).map(|p| at(i, p) * bt(p, j)).sum();
                             if accumulate {
-                                want += f64::from(init[i * n + j]);
+                                want += init[i * n + j].to_f64();
                             }
-                            worst = worst.max((f64::from(got[i * n + j]) - want).abs());
+                            worst = worst.max((got[i * n + j].to_f64() - want).abs());
                         }
                     }
                     assert!(
-                        worst < 1e-3,
-                        "{m}×{k}×{n} ta {ta} tb {tb} accumulate {accumulate}: max error {worst}"
+                        worst < tolerance,
+                        "{} {m}×{k}×{n} ta {ta} tb {tb} accumulate {accumulate}: max error {worst}",
+                        T::DTYPE.as_str()
                     );
                 }
             }
@@ -526,8 +460,8 @@ mod tests {
         }
     }
 
-    /// A deep `Aᵀ B` on the pool (run as `A B` on a transposed copy, either operand) reads
-    /// strided operands and writes a strided destination like the plain product of copies.
+    /// A deep `Aᵀ B` on the pool (a weight gradient's shape, tall and wide) reads strided
+    /// operands and writes a strided destination like the plain product of copies.
     #[test]
     fn deep_transposed_products_read_and_write_column_blocks() {
         let (k, width) = (600, 600);

@@ -8,7 +8,7 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
-use super::kernel::{self, ROW_BLOCK, Real, column_sums, dispatch_float};
+use super::kernel::{self, ROW_BLOCK, Real, add_bias_in_place, column_sums, dispatch_float};
 
 #[derive(Debug, Clone, Copy)]
 struct BiasActOp {
@@ -31,18 +31,8 @@ fn last_dim(name: &str, l: &Layout) -> candle_core::Result<usize> {
 }
 
 fn bias_act_fwd<T: Real>(x: &[T], b: &[T], relu: bool) -> Vec<T> {
-    let n = b.len();
-    let mut y = vec![T::zero(); x.len()];
-    y.par_chunks_mut(n * ROW_BLOCK)
-        .zip(x.par_chunks(n * ROW_BLOCK))
-        .for_each(|(ys, xs)| {
-            for (yrow, xrow) in ys.chunks_exact_mut(n).zip(xs.chunks_exact(n)) {
-                for ((y, &x), &bj) in yrow.iter_mut().zip(xrow).zip(b) {
-                    let s = x + bj;
-                    *y = if relu && s < T::zero() { T::zero() } else { s };
-                }
-            }
-        });
+    let mut y = x.to_vec();
+    add_bias_in_place(&mut y, b, relu);
     y
 }
 

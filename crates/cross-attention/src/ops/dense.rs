@@ -2,8 +2,8 @@
 //!
 //! The forward writes `x Wᵀ` with one product ([`crate::gemm`]) into a buffer from
 //! [`crate::scratch`], then adds the bias and clamps for the ReLU in one parallel pass: one
-//! output buffer, no zeroed product tensor and no copy. The backward computes `dx = dY·W`, `dW = dYᵀ·x` (faer,
-//! into the returned buffers) and `db = Σ dY` directly. Compared with composing candle's
+//! output buffer, no zeroed product tensor and no copy. The backward computes `dx = dY·W`,
+//! `dW = dYᵀ·x` (into the returned buffers) and `db = Σ dY` directly. Compared with composing candle's
 //! reshape, matmul, broadcast-add and ReLU, this saves the per-node gradient buffers candle's
 //! backprop allocates and accumulates for every intermediate tensor.
 
