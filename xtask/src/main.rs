@@ -165,17 +165,7 @@ fn expert(root: &Path, rest: &[String]) -> anyhow::Result<()> {
     for seed in 1..=seeds {
         let dir = out.join(format!("seed{seed}"));
         let o = Command::new(&ssil)
-            .args([
-                "drive",
-                "--model",
-                "expert",
-                "--town",
-                &town,
-                "--routes",
-                "1000",
-                "--max-seconds",
-                "600",
-            ])
+            .args(["drive", "--model", "expert", "--town", &town, "--routes", "1000"])
             .args(["--seed", &seed.to_string()])
             .arg("--out")
             .arg(&dir)

@@ -17,6 +17,8 @@
 //! - simulates the ego with [`vehicle`]'s single-track dynamics (understeer: the steering needed
 //!   at 25 m/s is 1.35× the kinematic bicycle's), a rate-limited and lagging steering actuator,
 //!   and collisions through rapier's shape queries;
+//! - perturbs the expert's steering with CIL-style pulses for data collection, so recordings
+//!   hold recoveries ([`perturbation`]);
 //! - moves traffic along lanes with car following and junction arbitration;
 //! - scores closed-loop drives of a [`Policy`] with the leaderboard's criteria and formulas
 //!   ([`criteria`], [`scoring`], [`closed_loop`]).
@@ -46,6 +48,7 @@ pub mod expert;
 pub mod lidar;
 mod noise;
 mod objects;
+pub mod perturbation;
 mod polyline;
 pub mod road_graph;
 pub mod route;
@@ -67,6 +70,7 @@ pub use error::SimError;
 pub use expert::{ExpertCommand, ExpertConfig};
 pub use lidar::LidarConfig;
 pub use objects::ObjectKind;
+pub use perturbation::{PerturbationConfig, Perturbations, Pulse};
 pub use route::{Route, RoutePoint};
 pub use scoring::{Infraction, InfractionKind, Leaderboard, RouteScore, RouteStatus};
 pub use simulation::{Record, SimConfig, Simulation};

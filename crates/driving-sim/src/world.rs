@@ -191,11 +191,45 @@ impl World {
     /// [`SimError::NoRoute`] when the spec asks for lengths the network does not have.
     pub fn evaluation_routes(&self) -> Result<Vec<Route>, SimError> {
         let e = &self.spec.evaluation;
+        self.evaluation_routes_with(e.routes, e.route_length_m)
+    }
+
+    /// `count` evaluation routes between `length_m[0]` and `length_m[1]` long, drawn like
+    /// [`Self::evaluation_routes`] from the layout alone (not the episode seed), so every seed
+    /// and weather drives the same routes.
+    ///
+    /// # Errors
+    /// [`SimError::NoRoute`] when the network has no route of such a length.
+    pub fn evaluation_routes_with(&self, count: usize, length_m: [f64; 2]) -> Result<Vec<Route>, SimError> {
         let seed = self.spec.layout_seed.unwrap_or(self.seed);
         let mut rng = ChaCha8Rng::seed_from_u64(crate::noise::hash3(seed, Stream::Evaluation as u64, 0));
-        (0..e.routes)
-            .map(|_| self.random_route(&mut rng, e.route_length_m[0], e.route_length_m[1]))
-            .collect()
+        let mut routes: Vec<Route> = Vec::with_capacity(count);
+        // Distinct routes: a short range may hold few, and a repeat would only weigh one twice.
+        let mut tries = 0;
+        while routes.len() < count {
+            let r = self.random_route(&mut rng, length_m[0], length_m[1])?;
+            let same = |o: &Route| {
+                let (a, b) = (o.points(), r.points());
+                a.len() == b.len() && a.first() == b.first() && a.last() == b.last()
+            };
+            tries += 1;
+            if !routes.iter().any(same) {
+                routes.push(r);
+            } else if tries > 200 {
+                return Err(SimError::NoRoute {
+                    town: self.spec.name.clone(),
+                    min_length_m: length_m[0],
+                    max_length_m: length_m[1],
+                });
+            }
+        }
+        Ok(routes)
+    }
+
+    /// The names of the weathers this town draws its episodes' weather from.
+    #[must_use]
+    pub fn weather_names(&self) -> &[String] {
+        &self.spec.appearance.weathers
     }
 }
 

@@ -9,8 +9,7 @@ use clap::Args;
 use driving_sim::World;
 
 use crate::fsio::{read_text, write_atomic};
-use crate::pipeline::config::ClosedLoopSettings;
-use crate::pipeline::drive;
+use crate::pipeline::drive::{self, EvalPlan};
 use crate::pipeline::learn::{Policy, PolicyInfo};
 use crate::simulate_cmd::{sim_vehicle, town_spec};
 
@@ -30,12 +29,17 @@ pub struct DriveArgs {
     /// Episode seed (traffic, weather, noise).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// How many of the town's evaluation routes to drive.
+    /// How many of the town's evaluation routes to drive; each ends when completed, failed or
+    /// at the CARLA route timeout (0.8 s/m + 5 s).
     #[arg(long, default_value_t = 3)]
     pub routes: usize,
-    /// Longest drive per route, seconds.
-    #[arg(long, default_value_t = 120.0)]
-    pub max_seconds: f64,
+    /// Draw the routes between these lengths, m (`MIN,MAX`; default: the town's
+    /// `[evaluation]` lengths).
+    #[arg(long, value_delimiter = ',', value_name = "MIN,MAX")]
+    pub route_length_m: Option<Vec<f64>>,
+    /// The weather (default: the one the seed draws from the town's list).
+    #[arg(long)]
+    pub weather: Option<String>,
     /// The ego vehicle preset.
     #[arg(long, default_value = "q7")]
     pub vehicle: String,
@@ -49,8 +53,18 @@ pub struct DriveArgs {
 
 /// Runs `ssil drive`.
 pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
-    if !(args.max_seconds > 0.0 && args.max_seconds.is_finite()) {
-        bail!("--max-seconds must be positive");
+    let route_length_m = match args.route_length_m.as_deref() {
+        Some(&[lo, hi]) if lo > 0.0 && hi >= lo && hi.is_finite() => Some([lo, hi]),
+        Some(_) => bail!("--route-length-m must be MIN,MAX with 0 < MIN ≤ MAX"),
+        None => None,
+    };
+    if let Some(w) = &args.weather
+        && driving_sim::Weather::by_name(w).is_none()
+    {
+        bail!(
+            "--weather {w}: unknown ({})",
+            driving_sim::Weather::NAMES.join(", ")
+        );
     }
     let policy = if args.model == "expert" {
         None
@@ -72,17 +86,22 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
         Some(Policy::load(&path, scale)?)
     };
     let world = World::new(&town_spec(&args.town)?, args.seed)?;
+    let weather = args
+        .weather
+        .clone()
+        .unwrap_or_else(|| world.weather().name.to_owned());
     let vehicle = sim_vehicle(&args.vehicle)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let settings = ClosedLoopSettings {
+    let plan = EvalPlan {
+        town: args.town.clone(),
         routes: args.routes,
-        max_seconds_per_route: args.max_seconds,
+        route_length_m,
+        episodes: vec![(weather, args.seed)],
     };
     let (summary, _) = drive::run(
-        &world,
+        &plan,
         &vehicle,
         policy.as_ref(),
-        &settings,
         args.record,
         &args.model,
         &args.out,
@@ -93,11 +112,15 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
     )?;
     #[allow(clippy::print_stdout)] // the command's result
     {
-        println!("route  length m   RC %   penalty   DS %   status");
+        println!("route  length m   RC %   penalty   DS %   outcome");
         for (i, r) in summary.routes.iter().enumerate() {
             println!(
                 "{i:>5} {:>9.0} {:>6.1} {:>9.3} {:>6.1}   {}",
-                r.route_length_m, r.route_completion_pct, r.infraction_penalty, r.driving_score_pct, r.status
+                r.route_length_m,
+                r.route_completion_pct,
+                r.infraction_penalty,
+                r.driving_score_pct,
+                r.outcome()
             );
         }
         println!(

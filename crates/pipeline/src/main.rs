@@ -4,6 +4,9 @@
 //! problem names the file, and the line where there is one), and logs with `RUST_LOG`.
 //! This crate is the only place that prints, installs a tracing subscriber or uses `anyhow`.
 
+// The scanner runs in the build script and the tests; the binary uses its types.
+#[allow(dead_code)]
+mod code_index;
 mod compare_cmd;
 mod drive_cmd;
 mod fsio;

@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context as _, bail};
 use clap::Args;
 use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
-use driving_sim::{LidarConfig, RouteScore, SimConfig, Simulation, TownSpec, World};
+use driving_sim::{
+    LidarConfig, PerturbationConfig, Perturbations, RouteScore, SimConfig, Simulation, TownSpec, World,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::fsio::{progress_bar, read_text, write_atomic};
@@ -36,6 +38,11 @@ pub struct SimulateArgs {
     /// The ego vehicle: a preset of `datasets/vehicles.toml` (wheelbase, steering ratio, lock).
     #[arg(long, default_value = "q7")]
     pub vehicle: String,
+    /// Perturb the expert's steering with CIL-style pulses (0.6–1.5 s, every 4–8 s) so the
+    /// drives hold recoveries; the pulses' frames are listed in
+    /// `<town>-s<seed>-r<route>.perturbation.json` beside the bag.
+    #[arg(long)]
+    pub perturb: bool,
     /// Output folder for `<town>-s<seed>-r<route>.mcap` and `simulate.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -54,6 +61,27 @@ pub struct RunSummary {
     pub route_completion_pct: f64,
     /// The expert's driving score, percent.
     pub driving_score_pct: f64,
+    /// The weather of the drive.
+    #[serde(default)]
+    pub weather: String,
+    /// `<bag stem>.perturbation.json` when the drive was perturbed.
+    #[serde(default)]
+    pub perturbation: Option<PathBuf>,
+    /// Frames recorded inside a perturbation pulse.
+    #[serde(default)]
+    pub perturbed_frames: usize,
+}
+
+/// `<bag stem>.perturbation.json`: the pulses of a perturbed drive and the frames inside them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PerturbationFile {
+    /// Frame period, seconds.
+    pub frame_period_s: f64,
+    /// Each pulse: start and length in seconds, peak steering-wheel offset in rad (positive =
+    /// right).
+    pub pulses: Vec<[f64; 3]>,
+    /// Indices of the frames whose steering command carried an offset (in recording order).
+    pub perturbed_frames: Vec<usize>,
 }
 
 pub fn town_spec(town: &str) -> anyhow::Result<TownSpec> {
@@ -105,8 +133,27 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         .file_stem()
         .map_or_else(|| args.town.clone(), |s| s.to_string_lossy().into_owned());
     let mut out = Vec::new();
+    // Route r drives the town's weathers in turn, from the one the seed draws.
+    let weathers = world.weather_names().to_vec();
+    let first = weathers
+        .iter()
+        .position(|w| *w == world.weather().name)
+        .unwrap_or(0);
     for r in 0..args.routes {
         let route = world.sample_route(r, 200.0, 5000.0)?;
+        #[allow(clippy::cast_possible_truncation)] // r < routes, a small count
+        let weather = weathers[(first + r as usize) % weathers.len()].clone();
+        config.weather = Some(weather.clone());
+        #[allow(clippy::cast_precision_loss)]
+        let horizon_s = max_frames as f64 * config.frame_period_ns as f64 * 1e-9;
+        let pulses = args.perturb.then(|| {
+            Perturbations::new(
+                &PerturbationConfig::default(),
+                args.seed.wrapping_mul(1_000_003).wrapping_add(r),
+                horizon_s,
+            )
+        });
+        let mut perturbed = Vec::new();
         let bag = args.out.join(format!("{name}-s{}-r{r}.mcap", args.seed));
         let tmp = bag.with_extension("mcap.tmp");
         let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
@@ -115,8 +162,24 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         let mut sim = Simulation::new(&world, route, config.clone())?;
         let bar = progress_bar(max_frames, "frames", format!("simulate route {r}"));
         let mut frames = 0;
+        let mut command = None;
         while frames < max_frames {
-            let Some(rec) = sim.step()? else { break };
+            let stepped = match command {
+                None => sim.step()?,
+                Some(c) => sim.step_with_steering(c)?,
+            };
+            let Some(rec) = stepped else { break };
+            if let Some(p) = &pulses {
+                // The command issued at this frame, held until the next: the expert's plus the
+                // pulse's offset at this frame's time.
+                #[allow(clippy::cast_precision_loss)]
+                let t_s = rec.frame.timestamp.0 as f64 * 1e-9;
+                let offset = p.offset_rad(t_s);
+                if p.is_active(t_s) {
+                    perturbed.push(frames);
+                }
+                command = Some(rec.expert.steering_wheel_angle_rad + offset);
+            }
             let label = ExpertLabel {
                 steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
                 wheel_angle_rad: rec.expert.wheel_angle_rad,
@@ -134,6 +197,23 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
         drop(sink);
         std::fs::rename(&tmp, &bag).with_context(|| format!("{}: cannot move into place", bag.display()))?;
+        let perturbation = match &pulses {
+            Some(p) => {
+                let file = bag.with_extension("perturbation.json");
+                let record = PerturbationFile {
+                    frame_period_s: config.frame_period_ns as f64 * 1e-9,
+                    pulses: p
+                        .pulses()
+                        .iter()
+                        .map(|q| [q.start_s, q.duration_s, q.amplitude_rad])
+                        .collect(),
+                    perturbed_frames: perturbed.clone(),
+                };
+                write_atomic(&file, serde_json::to_string(&record)?.as_bytes())?;
+                Some(file)
+            }
+            None => None,
+        };
         let score: RouteScore = sim.score();
         out.push(RunSummary {
             bag,
@@ -141,6 +221,9 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
             route_length_m: score.route_length_m,
             route_completion_pct: score.route_completion_pct,
             driving_score_pct: score.driving_score_pct,
+            weather,
+            perturbation,
+            perturbed_frames: perturbed.len(),
         });
     }
     write_atomic(

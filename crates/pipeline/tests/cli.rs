@@ -220,7 +220,7 @@ fn bad_input_exits_1_naming_file_and_line() {
 /// A smoke run small enough for a debug build: 5 s of driving, two short epochs.
 const TINY: &str = "[simulate]\nseconds_per_route = 5.0\ntest_seconds = 2.0\n\
 [train]\nepochs = 2\nbatch_size = 8\ncheckpoint_every_steps = 1\n\
-[closed_loop]\nmax_seconds_per_route = 2.0\n";
+[closed_loop]\nroute_length_m = [40.0, 100.0]\nweathers = [\"clear_noon\"]\ntraining_town_diagnostic = false\n";
 
 fn pipeline_run(dir: &TempDir, out: &str, extra: &[&str]) -> Output {
     let config = dir.file("tiny.toml", TINY);
@@ -266,7 +266,13 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
         "labels/town01-s1-r0",
         "frames/town01-s1-r0",
     ] {
-        assert!(e.contains(&format!("[cached] {stage}:")), "{stage} redone:\n{e}");
+        assert!(
+            e.contains(&format!(
+                "[cached] {stage} (ssil {}, code ",
+                env!("CARGO_PKG_VERSION")
+            )),
+            "{stage} redone, or its code not named:\n{e}"
+        );
     }
     assert!(e.contains("resumed from step 3"), "{e}");
     assert!(e.contains("[  done] train/pilotnet-caca-ssil-k1:"), "{e}");
@@ -275,6 +281,47 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     let o = pipeline_run(&dir, "run", &[]);
     assert!(o.status.success(), "{}", err(&o));
     assert!(!err(&o).contains("[  done]"), "{}", err(&o));
+
+    // A stage made by other code (here: another driving-sim) is redone, and says why; its
+    // outputs come out byte-identical, so the stages reading them stay cached.
+    let manifest = dir.0.join("run/simulate/town01/stage.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&manifest).unwrap()).unwrap();
+    m["key"] = "from-older-code".into();
+    m["parts"]["code"]["crates/driving-sim"] = "0".repeat(64).into();
+    std::fs::write(&manifest, m.to_string()).unwrap();
+    let o = pipeline_run(&dir, "run", &[]);
+    assert!(o.status.success(), "{}", err(&o));
+    let e_code = err(&o);
+    assert!(
+        e_code.contains("[  redo] simulate/town01: code changed (crates/driving-sim)"),
+        "{e_code}"
+    );
+    assert!(e_code.contains("[cached] labels/town01-s1-r0 "), "{e_code}");
+
+    // --dry-run --rebuild train runs nothing and lists the trainings and what reads them.
+    let o = pipeline_run(
+        &dir,
+        "run",
+        &["--dry-run", "--rebuild", "train/pilotnet-caca-sil"],
+    );
+    assert!(o.status.success(), "{}", err(&o));
+    let e_dry = err(&o);
+    assert!(
+        !e_dry.contains("[  done]") && !e_dry.contains("[  redo]"),
+        "{e_dry}"
+    );
+    for line in [
+        "[ stale] train/pilotnet-caca-sil: forced by --rebuild",
+        "[ stale] open-loop/pilotnet-caca-sil: an upstream stage will be redone",
+        "[ stale] closed-loop/pilotnet-caca-sil: an upstream stage will be redone",
+        "[cached] train/pilotnet-caca-ssil-k1 ",
+    ] {
+        assert!(e_dry.contains(line), "{line}:\n{e_dry}");
+    }
+    let o = pipeline_run(&dir, "run", &["--rebuild", "tarin"]);
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(err(&o).contains("--rebuild tarin: not a stage"), "{}", err(&o));
 
     // An uninterrupted run from scratch gives byte-identical weights: resume is exact and
     // everything is deterministic by seed.
@@ -337,8 +384,8 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
         s(&model),
         "--routes",
         "1",
-        "--max-seconds",
-        "2",
+        "--route-length-m",
+        "40,100",
         "--record",
         "--out",
         s(&drive),

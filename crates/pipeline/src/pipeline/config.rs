@@ -99,6 +99,11 @@ pub struct SimulateSettings {
     pub lidar_beams: u32,
     /// LiDAR columns per sweep.
     pub lidar_columns: usize,
+    /// Perturb the expert's steering in the training drives with CIL-style pulses, so they
+    /// hold recoveries (the pulses' frames are left out of training; the test drive is never
+    /// perturbed).
+    #[serde(default)]
+    pub perturb: bool,
 }
 
 /// Pseudo labels.
@@ -109,6 +114,11 @@ pub struct LabelSettings {
     pub k: Vec<usize>,
     /// Odometry preset: `point-to-plane`, `kiss-icp` or `loam`.
     pub odometry: String,
+    /// Look-ahead of the SSIL targets, frames: frame i learns the label of frame i + this
+    /// (the motion its command shapes, after the actuator's lag). 0 is the paper's backward
+    /// estimator. Offline labelling has the later poses; see `docs/labels.md`.
+    #[serde(default)]
+    pub lead_frames: usize,
 }
 
 /// Training.
@@ -271,10 +281,20 @@ impl ModelSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClosedLoopSettings {
-    /// How many of the test town's evaluation routes are driven (all when larger).
+    /// How many evaluation routes of the test town are driven, in each weather.
     pub routes: usize,
-    /// Longest drive per route, seconds (a policy still driving then is scored where it is).
-    pub max_seconds_per_route: f64,
+    /// Their lengths, m (default: the town's `[evaluation]` lengths). Each drive ends when the
+    /// route is completed, failed, or at the CARLA route timeout (0.8 s/m + 5 s).
+    #[serde(default)]
+    pub route_length_m: Option<[f64; 2]>,
+    /// The weathers driven, each with its own episode seed (`seed` + its position here):
+    /// default every weather of the test town, the held-out one included.
+    #[serde(default)]
+    pub weathers: Option<Vec<String>>,
+    /// Also drive every model in the first training town, in the weather of its training
+    /// drive: separates "cannot drive" from "cannot generalise".
+    #[serde(default)]
+    pub training_town_diagnostic: bool,
 }
 
 /// The preset names.
@@ -308,10 +328,12 @@ impl PipelineConfig {
                     test_seconds: 4.0,
                     lidar_beams: 16,
                     lidar_columns: 512,
+                    perturb: true,
                 },
                 labels: LabelSettings {
                     k: vec![1, 2],
                     odometry: "point-to-plane".into(),
+                    lead_frames: 2,
                 },
                 train: TrainSettings {
                     epochs: 2,
@@ -325,7 +347,9 @@ impl PipelineConfig {
                 models: both(Pilotnet, Caca).to_vec(),
                 closed_loop: ClosedLoopSettings {
                     routes: 1,
-                    max_seconds_per_route: 3.0,
+                    route_length_m: Some([40.0, 100.0]),
+                    weathers: Some(vec!["overcast_dusk".into(), "clear_noon".into()]),
+                    training_town_diagnostic: true,
                 },
                 data: DataSettings::default(),
                 feature_learning: FeatureLearningSettings {
@@ -346,10 +370,12 @@ impl PipelineConfig {
                     test_seconds: 60.0,
                     lidar_beams: 32,
                     lidar_columns: 1024,
+                    perturb: true,
                 },
                 labels: LabelSettings {
                     k: vec![1, 2, 4, 8],
                     odometry: "point-to-plane".into(),
+                    lead_frames: 2,
                 },
                 train: TrainSettings {
                     epochs: 6,
@@ -362,8 +388,10 @@ impl PipelineConfig {
                 },
                 models: [both(Pilotnet, Caca), both(Transfuser, Caca)].concat(),
                 closed_loop: ClosedLoopSettings {
-                    routes: 3,
-                    max_seconds_per_route: 60.0,
+                    routes: 2,
+                    route_length_m: Some([150.0, 300.0]),
+                    weathers: None,
+                    training_town_diagnostic: true,
                 },
                 data: DataSettings::default(),
                 feature_learning: FeatureLearningSettings::default(),
@@ -397,10 +425,12 @@ impl PipelineConfig {
                         test_seconds: 180.0,
                         lidar_beams: 32,
                         lidar_columns: 1024,
+                        perturb: true,
                     },
                     labels: LabelSettings {
                         k: vec![1, 2, 4, 8],
                         odometry: "point-to-plane".into(),
+                        lead_frames: 2,
                     },
                     train: TrainSettings {
                         epochs: 20,
@@ -414,7 +444,9 @@ impl PipelineConfig {
                     models,
                     closed_loop: ClosedLoopSettings {
                         routes: 8,
-                        max_seconds_per_route: 120.0,
+                        route_length_m: None,
+                        weathers: None,
+                        training_town_diagnostic: true,
                     },
                     data: DataSettings::default(),
                     feature_learning: FeatureLearningSettings {
@@ -514,8 +546,25 @@ impl PipelineConfig {
                 bail!("feature_learning.seconds must be ≥ 1");
             }
         }
-        if self.closed_loop.max_seconds_per_route.is_nan() || self.closed_loop.max_seconds_per_route <= 0.0 {
-            bail!("closed_loop.max_seconds_per_route must be positive");
+        let c = &self.closed_loop;
+        if c.routes == 0 {
+            bail!("closed_loop.routes must be ≥ 1");
+        }
+        if let Some([lo, hi]) = c.route_length_m
+            && !(lo > 0.0 && hi >= lo && hi.is_finite())
+        {
+            bail!("closed_loop.route_length_m must be [min, max] with 0 < min ≤ max");
+        }
+        if let Some(w) = &c.weathers {
+            if w.is_empty() {
+                bail!("closed_loop.weathers: list at least one (or leave it out for all of the test town's)");
+            }
+            if let Some(bad) = w.iter().find(|n| driving_sim::Weather::by_name(n).is_none()) {
+                bail!(
+                    "closed_loop.weathers: unknown weather `{bad}` ({})",
+                    driving_sim::Weather::NAMES.join(", ")
+                );
+            }
         }
         Ok(())
     }

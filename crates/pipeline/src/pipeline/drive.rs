@@ -13,10 +13,11 @@ use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
 use driving_sim::{Leaderboard, RouteScore, RouteStatus, SimConfig, Simulation, VehicleConfig, World};
 use serde::{Deserialize, Serialize};
 
-use super::config::ClosedLoopSettings;
 use super::learn::{INTERRUPTED, Policy};
 use super::samples::{fit_to, normalise_into};
+use super::stage::{Done, Runner, say};
 use crate::fsio::{progress_bar, write_atomic};
+use crate::simulate_cmd::{sim_vehicle, town_spec};
 
 /// One route's outcome.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -29,20 +30,56 @@ pub struct RouteResult {
     pub infraction_penalty: f64,
     /// RC × penalty, %.
     pub driving_score_pct: f64,
-    /// `completed`, `running` (the time cap ended the drive) or the terminal infraction.
+    /// `completed`, `running` (the frame cap ended the drive) or the terminal infraction
+    /// (`route_timeout`, `route_deviation`, `agent_blocked`, …).
     pub status: String,
     /// Every infraction: (kind, x, y).
     pub infractions: Vec<(String, f64, f64)>,
     /// Simulated seconds.
     pub duration_s: f64,
+    /// The weather it was driven in.
+    #[serde(default)]
+    pub weather: String,
+    /// The episode seed (traffic, sensor noise).
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl RouteResult {
+    /// `completed`, `timed out`, or `failed: <why>`, for the report.
+    #[must_use]
+    pub fn outcome(&self) -> String {
+        match self.status.as_str() {
+            "completed" => "completed".into(),
+            "route_timeout" => "timed out".into(),
+            "running" => "cut short".into(),
+            other => format!("failed: {}", other.replace('_', " ")),
+        }
+    }
+}
+
+/// The scores in one weather.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WeatherScore {
+    /// The weather.
+    pub weather: String,
+    /// Routes driven in it.
+    pub routes: usize,
+    /// Mean RC, %.
+    pub route_completion_pct: f64,
+    /// Mean DS, %.
+    pub driving_score_pct: f64,
 }
 
 /// The closed-loop stage's summary.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ClosedLoopSummary {
-    /// Per route.
+    /// The town driven.
+    #[serde(default)]
+    pub town: String,
+    /// Per route and weather.
     pub routes: Vec<RouteResult>,
-    /// Mean RC, %.
+    /// Mean RC over every drive (each weather the same routes), %.
     pub route_completion_pct: f64,
     /// Mean DS, %.
     pub driving_score_pct: f64,
@@ -50,6 +87,23 @@ pub struct ClosedLoopSummary {
     pub infraction_score: f64,
     /// Infractions per km, by kind.
     pub per_km: Vec<(String, f64)>,
+    /// Per weather.
+    #[serde(default)]
+    pub per_weather: Vec<WeatherScore>,
+}
+
+/// Where and how a closed loop drives: a town, its evaluation routes and the episodes (a
+/// weather and a seed each) that drive all of them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalPlan {
+    /// Town name or spec file.
+    pub town: String,
+    /// How many evaluation routes.
+    pub routes: usize,
+    /// Their lengths, m (`None`: the town's `[evaluation]`).
+    pub route_length_m: Option<[f64; 2]>,
+    /// One episode per (weather, seed).
+    pub episodes: Vec<(String, u64)>,
 }
 
 /// One drive's path for the map: route polyline and the ego's positions (world x, y).
@@ -63,8 +117,10 @@ pub struct Trace {
     pub steering_rad: Vec<f64>,
 }
 
-fn result_of(s: &RouteScore) -> RouteResult {
+fn result_of(s: &RouteScore, weather: &str, seed: u64) -> RouteResult {
     RouteResult {
+        weather: weather.to_owned(),
+        seed,
         route_length_m: s.route_length_m,
         route_completion_pct: s.route_completion_pct,
         infraction_penalty: s.infraction_penalty,
@@ -83,17 +139,17 @@ fn result_of(s: &RouteScore) -> RouteResult {
     }
 }
 
-/// Drives the first `settings.routes` evaluation routes of `world` in `vehicle` with `policy`
-/// (`None`: the expert) for at most `settings.max_seconds_per_route` each. Writes `traces.json` and, when `record` is set, the first
-/// drive as `drive.mcap`.
+/// Drives every evaluation route of `plan` in each of its episodes with `policy` (`None`: the
+/// expert), each until it completes, fails or reaches the CARLA route timeout
+/// (`timeout_s_per_m` × length + `timeout_initial_s`, 0.8 s/m + 5 s). Writes `traces.json`
+/// and, when `record` is set, the first drive as `drive.mcap`.
 ///
 /// # Errors
 /// On simulator, network or IO failures, or an interruption.
 pub fn run(
-    world: &World,
+    plan: &EvalPlan,
     vehicle: &VehicleConfig,
     policy: Option<&Policy>,
-    settings: &ClosedLoopSettings,
     record: bool,
     label: &str,
     dir: &Path,
@@ -104,30 +160,37 @@ pub fn run(
     if policy.is_none() {
         config.camera = None;
     }
-    let (routes, max_seconds) = (settings.routes, settings.max_seconds_per_route);
-    #[allow(
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss,
-        clippy::cast_precision_loss
-    )]
-    let max_frames = (max_seconds * 1e9 / config.frame_period_ns as f64).ceil() as usize;
-    let all = world.evaluation_routes()?;
-    let chosen: Vec<_> = all.into_iter().take(routes.max(1)).collect();
-    let bar = progress_bar(
-        chosen.len() * max_frames,
-        "frames",
-        format!("closed loop {label}"),
-    );
+    let spec = town_spec(&plan.town)?;
+    let mut worlds = Vec::new();
+    for (weather, seed) in &plan.episodes {
+        worlds.push((World::new(&spec, *seed)?, weather.clone(), *seed));
+    }
+    let mut drives = Vec::new();
+    for (world, weather, seed) in &worlds {
+        let routes = match plan.route_length_m {
+            Some(len) => world.evaluation_routes_with(plan.routes, len)?,
+            None => world.evaluation_routes()?.into_iter().take(plan.routes).collect(),
+        };
+        drives.extend(routes.into_iter().map(|r| (r, world, weather.clone(), *seed)));
+    }
+    let total: usize = drives
+        .iter()
+        .map(|(r, ..)| frames_for(&config, r.length_m()))
+        .sum();
+    let bar = progress_bar(total, "frames", format!("closed loop {label}"));
     let mut scores = Vec::new();
     let mut traces = Vec::new();
     let mut files = Vec::new();
     let mut pixels = policy.map(|p| vec![0f32; p.model.config().backbone.input().len()]);
-    for (r, route) in chosen.into_iter().enumerate() {
+    for (r, (route, world, weather, seed)) in drives.into_iter().enumerate() {
         let mut trace = Trace {
             route_xy: route.points().iter().map(|p| p.position_m).collect(),
             ..Trace::default()
         };
-        let mut sim = Simulation::new(world, route, config.clone())?;
+        let mut config = config.clone();
+        config.weather = Some(weather.clone());
+        let max_frames = frames_for(&config, route.length_m());
+        let mut sim = Simulation::new(world, route, config)?;
         let mut writer = if record && r == 0 {
             let tmp = dir.join("drive.mcap.tmp");
             let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
@@ -189,17 +252,34 @@ pub fn run(
                 .with_context(|| format!("{}: cannot move into place", bag.display()))?;
             files.push(bag);
         }
-        scores.push(sim.score());
+        scores.push((sim.score(), weather, seed));
         traces.push(trace);
     }
     bar.finish_and_clear();
-    let board = Leaderboard::from_routes(&scores);
+    let plain: Vec<RouteScore> = scores.iter().map(|(s, _, _)| s.clone()).collect();
+    let board = Leaderboard::from_routes(&plain);
     let file = dir.join("traces.json");
     write_atomic(&file, serde_json::to_string(&traces)?.as_bytes())?;
     files.push(file);
+    let routes: Vec<RouteResult> = scores.iter().map(|(s, w, seed)| result_of(s, w, *seed)).collect();
+    let mut per_weather: Vec<WeatherScore> = Vec::new();
+    for (weather, _) in &plan.episodes {
+        let of: Vec<&RouteResult> = routes.iter().filter(|r| r.weather == *weather).collect();
+        if of.is_empty() || per_weather.iter().any(|w| w.weather == *weather) {
+            continue;
+        }
+        let n = of.len() as f64;
+        per_weather.push(WeatherScore {
+            weather: weather.clone(),
+            routes: of.len(),
+            route_completion_pct: of.iter().map(|r| r.route_completion_pct).sum::<f64>() / n,
+            driving_score_pct: of.iter().map(|r| r.driving_score_pct).sum::<f64>() / n,
+        });
+    }
     Ok((
         ClosedLoopSummary {
-            routes: scores.iter().map(result_of).collect(),
+            town: plan.town.clone(),
+            routes,
             route_completion_pct: board.route_completion_pct,
             driving_score_pct: board.driving_score_pct,
             infraction_score: board.infraction_score,
@@ -208,7 +288,59 @@ pub fn run(
                 .iter()
                 .map(|(k, v)| (k.name().to_owned(), *v))
                 .collect(),
+            per_weather,
         },
         files,
     ))
+}
+
+/// Frames to simulate for a route of `length_m`: the CARLA route timeout of `config`'s
+/// criteria, which ends the drive as `route_timeout`, and two frames more.
+#[must_use]
+pub fn frames_for(config: &SimConfig, length_m: f64) -> usize {
+    let c = &config.criteria;
+    let timeout_s = (c.timeout_s_per_m * length_m + c.timeout_initial_s).floor();
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let frames = (timeout_s * 1e9 / config.frame_period_ns as f64).ceil() as usize;
+    frames + 2
+}
+
+/// The closed-loop stage `closed-loop/<label>`: `policy` (the expert when `None`, keyed by
+/// `model_hash`) drives `plan` with `vehicle`; `record` keeps the first drive as MCAP.
+///
+/// # Errors
+/// As [`run`].
+pub fn stage(
+    runner: &Runner,
+    label: &str,
+    policy: Option<&Policy>,
+    model_hash: &[String],
+    plan: &EvalPlan,
+    vehicle: &str,
+    record: bool,
+) -> anyhow::Result<Done<ClosedLoopSummary>> {
+    let name = format!("closed-loop/{label}");
+    let d = runner.run(&name, &(plan, vehicle, record), model_hash, |ctx| {
+        let v = sim_vehicle(vehicle)?;
+        run(plan, &v, policy, record, label, &ctx.dir)
+    })?;
+    let completed = d
+        .summary
+        .routes
+        .iter()
+        .filter(|r| r.status == "completed")
+        .count();
+    say(
+        &name,
+        &d,
+        &format!(
+            "{} drives in {} ({} weathers): RC {:.1} %, DS {:.1} %, {completed} completed",
+            d.summary.routes.len(),
+            d.summary.town,
+            d.summary.per_weather.len(),
+            d.summary.route_completion_pct,
+            d.summary.driving_score_pct
+        ),
+    );
+    Ok(d)
 }

@@ -13,10 +13,15 @@ use serde::{Deserialize, Serialize};
 use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
 use spatial::{AxisConvention, Pose, text};
 
+use super::config::LabelSettings;
+use super::samples;
+use super::simulate::Drive;
+use super::stage::{Done, Runner, say};
 use crate::compare_cmd::mse_and_sign_agreement;
 use crate::fsio::write_atomic;
 use crate::labels_csv;
 use crate::scene_odometry;
+use crate::simulate_cmd::PerturbationFile;
 
 /// Per-frame targets for training, `targets.json`.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -26,6 +31,10 @@ pub struct Targets {
     pub steering_wheel_rad: BTreeMap<String, Vec<Option<f64>>>,
     /// Frames the odometry flagged degenerate.
     pub degenerate: Vec<bool>,
+    /// Per predictor, the targets' look-ahead in frames: the target of frame i is the label of
+    /// frame i + this.
+    #[serde(default)]
+    pub lead_frames: BTreeMap<String, usize>,
 }
 
 /// Scores of one predictor against the measured steering.
@@ -70,14 +79,37 @@ pub struct OdometryScore {
     pub seconds: f64,
 }
 
+/// One predictor's labels, shifted, against the expert's command (drives that record it).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LeadScore {
+    /// `ackermann_k1`, …, `pid` (from the odometry).
+    pub predictor: String,
+    /// The label of frame `i + lead_frames` compared with the command of frame `i`.
+    pub lead_frames: usize,
+    /// Frames compared.
+    pub valid: usize,
+    /// Mean squared error, rad².
+    pub mse_rad2: f64,
+}
+
 /// The stage's summary.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LabelsSummary {
     /// Odometry accuracy.
     pub odometry: OdometryScore,
-    /// Every predictor's score.
+    /// Every predictor's score (against the measured steering, as the paper scores them).
     pub scores: Vec<LabelScore>,
+    /// Per predictor, the look-ahead of the training targets, frames (`labels.lead_frames`,
+    /// plus k / 2 for the Ackermann labels of interval k).
+    #[serde(default)]
+    pub lead_frames: BTreeMap<String, usize>,
+    /// Every odometry predictor against the expert's command at look-aheads 0–4 frames.
+    #[serde(default)]
+    pub lead_scores: Vec<LeadScore>,
 }
+
+/// The look-aheads scored against the command.
+const LEAD_PROBES: std::ops::RangeInclusive<usize> = 0..=6;
 
 /// The odometry preset by name.
 ///
@@ -90,6 +122,21 @@ pub fn odometry_preset(name: &str) -> anyhow::Result<OdometryConfig> {
         "loam" => OdometryConfig::loam(),
         other => bail!("labels.odometry: unknown preset `{other}` (point-to-plane, kiss-icp, loam)"),
     })
+}
+
+/// `labels` of frame `i + lead` against `commands[i]`.
+fn lead_score(predictor: &str, labels: &[Label], commands: &[Option<f64>], lead: usize) -> LeadScore {
+    let pairs = labels.iter().filter_map(|l| {
+        let i = l.frame.checked_sub(lead)?;
+        Some((l.steering_wheel_angle_rad?, commands.get(i).copied().flatten()?))
+    });
+    let (mse_rad2, _) = mse_and_sign_agreement(pairs.clone());
+    LeadScore {
+        predictor: predictor.to_owned(),
+        lead_frames: lead,
+        valid: pairs.count(),
+        mse_rad2,
+    }
 }
 
 fn score(
@@ -140,11 +187,12 @@ fn score(
 pub fn run(
     ds: &dyn DrivingDataset,
     scene: usize,
-    odometry: &str,
-    ks: &[usize],
+    settings: &LabelSettings,
+    commands: Option<&[Option<f64>]>,
     vehicle: &VehicleParams,
     dir: &Path,
 ) -> anyhow::Result<(LabelsSummary, Vec<PathBuf>)> {
+    let (odometry, ks, lead) = (&settings.odometry, &settings.k, settings.lead_frames);
     let t0 = std::time::Instant::now();
     let info = ds.scenes().get(scene).context("no such scene")?.clone();
     let n = info.frames;
@@ -206,35 +254,46 @@ pub fn run(
         ..Targets::default()
     };
     let mut scores = Vec::new();
+    let mut lead_scores = Vec::new();
     let sources = std::iter::once(("odometry", est)).chain(truth.map(|t| ("true poses", t)));
     for (source, traj) in sources {
         let flags = (source == "odometry").then_some(so.degenerate.as_slice());
         let tag = source.replace(' ', "_");
-        let mut all: Vec<(String, Vec<Label>)> = Vec::new();
+        // (name, look-ahead of its targets, labels): a label of interval k describes the arc of
+        // frames i − k … i, centred k / 2 frames back.
+        let mut all: Vec<(String, usize, Vec<Label>)> = Vec::new();
         for &k in ks {
             all.push((
                 format!("ackermann_k{k}"),
+                lead + k / 2,
                 ackermann_labels(traj, AxisConvention::Iso8855, vehicle, &cfg(k))?,
             ));
         }
         all.push((
             "pid".into(),
+            lead,
             pid_labels(traj, AxisConvention::Iso8855, vehicle, &PidConfig::default())?,
         ));
-        for (name, labels) in all {
+        for (name, lead, labels) in all {
             put(
                 &format!("{name}_{tag}.csv"),
                 labels_csv::to_csv(&labels).as_bytes(),
             )?;
             scores.push(score(&name, source, &labels, &so.measured_steering_rad, flags));
             if source == "odometry" {
+                // The target of frame i is the label of frame i + lead: the motion that the
+                // command of frame i shapes (offline, the later poses are there).
                 let mut per_frame = vec![None; n];
                 for l in &labels {
-                    if let Some(slot) = per_frame.get_mut(l.frame) {
+                    if let Some(slot) = l.frame.checked_sub(lead).and_then(|i| per_frame.get_mut(i)) {
                         *slot = l.steering_wheel_angle_rad;
                     }
                 }
-                targets.steering_wheel_rad.insert(name, per_frame);
+                if let Some(cmd) = commands {
+                    lead_scores.extend(LEAD_PROBES.map(|probe| lead_score(&name, &labels, cmd, probe)));
+                }
+                targets.steering_wheel_rad.insert(name.clone(), per_frame);
+                targets.lead_frames.insert(name, lead);
             }
         }
     }
@@ -243,7 +302,99 @@ pub fn run(
         LabelsSummary {
             odometry: odometry_score,
             scores,
+            lead_frames: targets.lead_frames.clone(),
+            lead_scores,
         },
         files,
     ))
+}
+
+/// The labels stage `name` of one of our simulated bags (content hash `hash`): odometry on its
+/// sweeps, then the labels of every k and the PID baseline.
+///
+/// # Errors
+/// As [`run`], or when the bag cannot be opened.
+pub fn bag_stage(
+    runner: &Runner,
+    name: &str,
+    drive: &Drive,
+    settings: &LabelSettings,
+    vehicle: &VehicleParams,
+) -> anyhow::Result<Done<LabelsSummary>> {
+    let mut inputs = vec![drive.hash.clone()];
+    inputs.extend(drive.perturbation.iter().map(|(_, h)| h.clone()));
+    let done = runner.run(name, &(settings, &vehicle.name), &inputs, |ctx| {
+        let ds = samples::open_bag(
+            &drive.bag,
+            dataset_mcap::Reference::Lidar,
+            dataset_mcap::ReaderConfig::ssil(),
+        )?;
+        // The command is compared only where no perturbation pulse was added to it: the
+        // motion there follows the command plus the pulse.
+        let perturbed = match &drive.perturbation {
+            Some((file, _)) => {
+                let record: PerturbationFile = serde_json::from_str(&crate::fsio::read_text(file)?)
+                    .with_context(|| format!("{}: malformed", file.display()))?;
+                record.perturbed_frames
+            }
+            None => Vec::new(),
+        };
+        let commands = (0..ds.scenes().first().map_or(0, |s| s.frames))
+            .map(|i| {
+                let near_pulse = perturbed
+                    .iter()
+                    .any(|&p| p + LEAD_PROBES.end() >= i && p <= i + LEAD_PROBES.end());
+                Ok(if near_pulse {
+                    None
+                } else {
+                    ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad)
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        run(&ds, 0, settings, Some(&commands), vehicle, &ctx.dir)
+    })?;
+    say_labels(name, &done);
+    Ok(done)
+}
+
+/// The labels stage `name` of scene `scene` of a recorded dataset, keyed by `identity` (the
+/// dataset, its path, reader settings and scene) instead of a hash of its sensor files.
+///
+/// # Errors
+/// As [`run`].
+pub fn scene_stage(
+    runner: &Runner,
+    name: &str,
+    ds: &dyn DrivingDataset,
+    scene: usize,
+    identity: &impl Serialize,
+    settings: &LabelSettings,
+    vehicle: &VehicleParams,
+) -> anyhow::Result<Done<LabelsSummary>> {
+    let done = runner.run(name, &(settings, &vehicle.name, identity), &[], |ctx| {
+        run(ds, scene, settings, None, vehicle, &ctx.dir)
+    })?;
+    say_labels(name, &done);
+    Ok(done)
+}
+
+fn say_labels(name: &str, d: &Done<LabelsSummary>) {
+    let o = &d.summary.odometry;
+    let k1 = d
+        .summary
+        .scores
+        .iter()
+        .find(|x| x.source == "odometry" && x.predictor == "ackermann_k1");
+    say(
+        name,
+        d,
+        &format!(
+            "{} sweeps, APE {}, RPE {}, {} degenerate; k=1 label MSE {}",
+            o.frames,
+            o.ape_m.map_or("n/a".into(), |v| format!("{v:.3} m")),
+            o.rpe_m.map_or("n/a".into(), |v| format!("{v:.4} m/frame")),
+            o.degenerate,
+            k1.map_or("n/a".into(), |x| format!("{:.5} rad²", x.mse_rad2))
+        ),
+    );
 }

@@ -46,6 +46,14 @@ pub struct TrainSummary {
     pub val_samples: usize,
     /// Frames without a usable target (invalid pseudo label or no expert label).
     pub skipped_frames: usize,
+    /// Frames left out because a perturbation pulse shaped their target (recordings with
+    /// recoveries).
+    #[serde(default)]
+    pub perturbed_frames: usize,
+    /// The training targets' mean per instruction (follow, left, right, straight), rad: the
+    /// image-blind baseline the networks must beat.
+    #[serde(default)]
+    pub instruction_mean_rad: [Option<f64>; 4],
     /// Training samples flagged degenerate (down-weighted by `degenerate_weight`).
     pub degenerate_samples: usize,
     /// Targets are divided by this for training (the training targets' standard deviation), rad.
@@ -85,6 +93,19 @@ fn targets_of(spec: &ModelSpec, drive: &TrainingDrive) -> anyhow::Result<Vec<Opt
     })
 }
 
+/// Whether frame `i` of a drive of `n` frames is held out for validation: the drive is cut into
+/// stretches of `n / 20` frames (5 to 50), and a `fraction` of them, spread evenly over the
+/// drive, is held out, so validation sees every part of it (its instructions in proportion)
+/// rather than only its end.
+#[must_use]
+pub fn is_validation(i: usize, n: usize, fraction: f64) -> bool {
+    let stretch = (n / 20).clamp(5, 50);
+    let j = (i / stretch) as f64;
+    // Stretch j is held out when the running count of held-out stretches steps up at it; the
+    // half offset puts the first one near the drive's first 1 / (2 fraction) stretches.
+    ((j + 1.0) * fraction + 0.5).floor() > (j * fraction + 0.5).floor()
+}
+
 /// Start from trained weights and update only some of them (Table V: a new head on frozen
 /// features).
 pub struct FineTune {
@@ -111,21 +132,38 @@ pub fn train(
     let net = spec.net_config();
     let shape = net.backbone.input();
     let (mut train_set, mut val_set) = (ByteSamples::new(shape), ByteSamples::new(shape));
-    let (mut skipped, mut degenerate) = (0, 0);
+    let (mut skipped, mut degenerate, mut perturbed_frames) = (0, 0, 0);
+    // An SSIL target of frame i is shaped by the commands of frames i + lead − k … i + lead; a
+    // SIL model leaves out the same frames as its SSIL twin (k = 1), so both learn from the
+    // same images.
+    let (k, predictor) = match (spec.supervision, spec.predictor) {
+        (Supervision::Ssil, Predictor::Ackermann) => (spec.k, format!("ackermann_k{}", spec.k)),
+        (Supervision::Ssil, Predictor::Pid) => (1, "pid".to_owned()),
+        (Supervision::Sil, _) => (1, "ackermann_k1".to_owned()),
+    };
+    let (mut sums, mut counts) = ([0.0f64; 4], [0usize; 4]);
     for d in drives {
         let n = d.frames.index.frames.len();
-        #[allow(
-            clippy::cast_possible_truncation,
-            clippy::cast_sign_loss,
-            clippy::cast_precision_loss
-        )]
-        let val_from = n - ((n as f64 * settings.validation_fraction).round() as usize).min(n);
+        let lead = d.targets.lead_frames.get(&predictor).copied().unwrap_or(0);
+        let perturbed: Vec<usize> = d
+            .frames
+            .index
+            .frames
+            .iter()
+            .filter(|f| f.perturbed)
+            .map(|f| f.index)
+            .collect();
         for (i, target) in targets_of(spec, d)?.into_iter().enumerate() {
+            let frame = d.frames.index.frames[i].index;
+            let window = frame.min((frame + lead).saturating_sub(k))..=frame + lead;
+            if perturbed.iter().any(|p| window.contains(p)) {
+                perturbed_frames += 1;
+                continue;
+            }
             let Some(target) = target else {
                 skipped += 1;
                 continue;
             };
-            let frame = d.frames.index.frames[i].index;
             let flagged = spec.supervision == Supervision::Ssil
                 && d.targets.degenerate.get(frame).copied().unwrap_or(false);
             #[allow(clippy::cast_possible_truncation)]
@@ -134,10 +172,13 @@ pub fn train(
                 target: target as f32,
                 weight: if flagged { settings.degenerate_weight } else { 1.0 },
             };
-            if i >= val_from {
+            if is_validation(i, n, settings.validation_fraction) {
                 val_set.push(&d.frames, i, labels)?;
             } else {
                 degenerate += usize::from(flagged);
+                let instruction = labels.instruction.min(3);
+                sums[instruction] += target;
+                counts[instruction] += 1;
                 train_set.push(&d.frames, i, labels)?;
             }
         }
@@ -262,6 +303,10 @@ pub fn train(
             train_samples: train_set.len(),
             val_samples: val_set.len(),
             skipped_frames: skipped,
+            perturbed_frames,
+            instruction_mean_rad: std::array::from_fn(|j| {
+                (counts[j] > 0).then(|| sums[j] / counts[j] as f64)
+            }),
             degenerate_samples: degenerate,
             target_scale_rad: scale,
             best_epoch: report.best.map(|b| b.0),
@@ -285,6 +330,10 @@ pub struct OpenLoopSummary {
     pub per_instruction: Vec<(String, usize, f64)>,
     /// MSE of always predicting 0 (the trivial baseline), rad².
     pub zero_baseline_mse_rad2: f64,
+    /// MSE of predicting the training targets' mean for the frame's instruction, no image at
+    /// all (the baseline a network must beat to show it uses the camera), rad².
+    #[serde(default)]
+    pub instruction_mean_baseline_mse_rad2: f64,
 }
 
 /// `policy.json` beside a trained `model.safetensors`: how to turn camera frames into its
@@ -339,6 +388,7 @@ impl Policy {
 pub fn open_loop(
     policy: &Policy,
     test: &FrameTable,
+    instruction_mean_rad: &[Option<f64>; 4],
     dir: &Path,
 ) -> anyhow::Result<(OpenLoopSummary, Vec<PathBuf>)> {
     let shape = policy.model.config().backbone.input();
@@ -376,11 +426,12 @@ pub fn open_loop(
     }
     let mut csv = String::from("frame,t_s,instruction,expert_sw_rad,predicted_sw_rad\n");
     let mut by_instr = [(0usize, 0f64); 4];
-    let (mut se, mut se0) = (0.0, 0.0);
+    let (mut se, mut se0, mut se_mean) = (0.0, 0.0, 0.0);
     for ((&i, l), p) in frames.iter().zip(set.labels()).zip(&pred) {
         let t = f64::from(l.target);
         se += (p - t).powi(2);
         se0 += t * t;
+        se_mean += (instruction_mean_rad[l.instruction.min(3)].unwrap_or(0.0) - t).powi(2);
         let slot = &mut by_instr[l.instruction.min(3)];
         slot.0 += 1;
         slot.1 += (p - t).powi(2);
@@ -405,6 +456,7 @@ pub fn open_loop(
                 .map(|(k, (c, s))| (instruction_name(k).to_owned(), *c, s / *c as f64))
                 .collect(),
             zero_baseline_mse_rad2: se0 / n,
+            instruction_mean_baseline_mse_rad2: se_mean / n,
         },
         vec![file],
     ))

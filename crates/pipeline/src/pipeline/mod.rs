@@ -22,6 +22,7 @@
 //! The first stages' keys there hold the dataset's path and scene identity rather than a hash
 //! of gigabytes of sensor files; every later key is content-based.
 
+mod code;
 pub mod config;
 pub mod drive;
 mod labels;
@@ -29,6 +30,7 @@ pub mod learn;
 mod plots;
 mod report;
 mod samples;
+mod simulate;
 pub mod stage;
 
 use std::path::{Path, PathBuf};
@@ -39,19 +41,17 @@ use ackermann_geometry::VehicleParams;
 use anyhow::Context as _;
 use clap::Args;
 use dataset_mcap::Reference;
-use driving_sim::World;
-use serde::Serialize;
-
-use driving_net::ImageShape;
 
 use self::config::{PipelineConfig, Supervision};
+use self::drive::EvalPlan;
 use self::labels::LabelsSummary;
 use self::learn::{INTERRUPTED, Policy, STEPS_BEFORE_INTERRUPT, TrainingDrive};
 use self::samples::{FrameIndexSummary, FrameTable};
-use self::stage::Done;
+use self::stage::{Done, Rebuild, Runner, say};
 use crate::fsio::{read_text, write_atomic};
 use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving};
-use crate::simulate_cmd::{RunSummary, SimulateArgs, sim_vehicle, simulate, town_spec};
+use crate::simulate_cmd::{SimulateArgs, town_spec};
+use driving_sim::World;
 
 /// Arguments of `ssil pipeline`.
 #[derive(Debug, Args)]
@@ -76,17 +76,17 @@ pub struct PipelineArgs {
     /// Reader settings (nuScenes version, MCAP topics).
     #[command(flatten)]
     pub source: SourceOptions,
+    /// Force a stage and everything that reads its outputs: `all`, a kind of stage (`train`)
+    /// or one stage (`train/pilotnet-caca-sil`).
+    #[arg(long, value_name = "STAGE|all")]
+    pub rebuild: Option<String>,
+    /// Run nothing: list every stage as cached, stale (and why) or not yet run.
+    #[arg(long, visible_alias = "list")]
+    pub dry_run: bool,
     /// Stop as if interrupted after this many training steps (shows and tests resuming).
     #[arg(long, hide = true)]
     pub interrupt_after_steps: Option<u64>,
 }
-
-/// The input size of every pipeline network (both CPU presets): 3 × 64 × 256.
-const INPUT: ImageShape = ImageShape {
-    channels: 3,
-    height: 64,
-    width: 256,
-};
 
 /// What the data stages produced.
 struct Prepared {
@@ -94,25 +94,14 @@ struct Prepared {
     train: Vec<(String, Done<LabelsSummary>, Done<FrameIndexSummary>)>,
     /// The test frames stages.
     test: Vec<Done<FrameIndexSummary>>,
-    /// The test town, for the closed loop (synthetic data only).
-    world: Option<World>,
+    /// The closed-loop plans (synthetic data only): the test town's, and the training-town
+    /// diagnostic's when asked for.
+    plans: Option<(EvalPlan, Option<EvalPlan>)>,
     /// Vehicle of the labels.
     vehicle: VehicleParams,
     /// One line on where the data came from.
     source: String,
 }
-
-/// One line per stage on stderr, and the same in the log.
-fn say<T>(stage: &str, done: &Done<T>, line: &str) {
-    let tag = if done.cached { "cached" } else { "done" };
-    tracing::info!(stage, cached = done.cached, "{line}");
-    #[allow(clippy::print_stderr)] // the pipeline's stage summaries
-    {
-        eprintln!("[{tag:>6}] {stage}: {line}");
-    }
-}
-
-const VERSION: &str = env!("CARGO_PKG_VERSION");
 
 /// Runs the pipeline.
 pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
@@ -124,8 +113,34 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
         };
         Path::new("target/ssil").join(run)
     });
+    let rebuild = args.rebuild.as_deref().map(Rebuild::parse).transpose()?;
     std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
-    write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+    if !args.dry_run {
+        write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+    }
+    let runner = Runner::new(out.clone(), code::embedded().clone(), rebuild, args.dry_run);
+    match run_stages(args, &cfg, &runner) {
+        Err(e) if args.dry_run && e.downcast_ref::<stage::NotYetRun>().is_some() => {
+            #[allow(clippy::print_stderr)]
+            {
+                eprintln!("dry run ends: {e}, and the stages after it need its outputs");
+            }
+        }
+        other => other?,
+    }
+    if !runner.rebuild_matched() {
+        anyhow::bail!(
+            "--rebuild {}: no stage of this run has that name",
+            args.rebuild.as_deref().unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
+/// Every stage, then the report (not in a dry run).
+fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<()> {
+    let cfg = cfg.clone();
+    let out = runner.out.clone();
     if let Some(n) = args.interrupt_after_steps {
         STEPS_BEFORE_INTERRUPT.store(n, Ordering::Relaxed);
     }
@@ -145,8 +160,8 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
     let started = Instant::now();
 
     let data = match (args.dataset, &args.root) {
-        (None, _) => synthetic(&cfg, &out)?,
-        (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, &out)?,
+        (None, _) => synthetic(&cfg, runner)?,
+        (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, runner)?,
         (Some(_), None) => anyhow::bail!("--dataset needs --root"),
     };
 
@@ -176,20 +191,12 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
         let name = format!("train/{}", spec.name());
         let mut inputs: Vec<String> = data.train.iter().flat_map(|(_, _, f)| f.hashes()).collect();
         if spec.supervision == Supervision::Ssil {
-            inputs.extend(data.train.iter().flat_map(|(_, l, _)| {
-                l.outputs
-                    .iter()
-                    .filter(|o| o.path == "targets.json")
-                    .map(|o| o.blake3.clone())
-                    .collect::<Vec<_>>()
-            }));
+            for (_, l, _) in &data.train {
+                inputs.push(l.hash_of("targets.json")?);
+            }
         }
-        let key = stage::key(
-            &name,
-            &(spec, spec.net_config(), &cfg.train, cfg.seed, VERSION),
-            &inputs,
-        )?;
-        let trained = stage::run(&name, &out.join(&name), &key, |ctx| {
+        let key_config = (spec, spec.net_config(), &cfg.train, cfg.seed);
+        let trained = runner.run(&name, &key_config, &inputs, |ctx| {
             learn::train(spec, &cfg.train, cfg.seed, &drives, None, ctx)
         })?;
         let t = &trained.summary;
@@ -212,43 +219,55 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
         let model_hash = trained.hashes();
 
         let name = format!("open-loop/{}", spec.name());
-        let key = stage::key(
-            &name,
-            &VERSION,
-            &[model_hash.clone(), test_hashes.clone()].concat(),
-        )?;
-        let open = stage::run(&name, &out.join(&name), &key, |ctx| {
-            learn::open_loop(&policy, &test_table, &ctx.dir)
+        let open_inputs = [model_hash.clone(), test_hashes.clone()].concat();
+        let means = t.instruction_mean_rad;
+        let open = runner.run(&name, &means, &open_inputs, |ctx| {
+            learn::open_loop(&policy, &test_table, &means, &ctx.dir)
         })?;
         say(
             &name,
             &open,
             &format!(
-                "test MSE {:.4} rad² over {} frames (predicting 0: {:.4})",
-                open.summary.mse_rad2, open.summary.frames, open.summary.zero_baseline_mse_rad2
+                "test MSE {:.4} rad² over {} frames (predicting 0: {:.4}, the per-instruction mean: {:.4})",
+                open.summary.mse_rad2,
+                open.summary.frames,
+                open.summary.zero_baseline_mse_rad2,
+                open.summary.instruction_mean_baseline_mse_rad2
             ),
         );
 
-        let closed = match &data.world {
-            Some(world) => {
+        let (closed, closed_training_town) = match &data.plans {
+            Some((test_plan, diagnostic)) => {
                 let record = !recorded_mcap && spec.supervision == Supervision::Ssil;
                 recorded_mcap |= record;
                 let vehicle = &data.vehicle.name;
-                Some(
-                    closed_loop_stage(
-                        &out,
-                        &spec.name(),
-                        Some(&policy),
-                        &model_hash,
-                        &cfg,
-                        world,
-                        vehicle,
-                        record,
-                    )?
-                    .summary,
-                )
+                let test = drive::stage(
+                    runner,
+                    &spec.name(),
+                    Some(&policy),
+                    &model_hash,
+                    test_plan,
+                    vehicle,
+                    record,
+                )?;
+                let diag = match diagnostic {
+                    Some(plan) => Some(
+                        drive::stage(
+                            runner,
+                            &format!("{}-in-{}", spec.name(), stem(&plan.town)),
+                            Some(&policy),
+                            &model_hash,
+                            plan,
+                            vehicle,
+                            false,
+                        )?
+                        .summary,
+                    ),
+                    None => None,
+                };
+                (Some(test.summary), diag)
             }
-            None => None,
+            None => (None, None),
         };
         trained_files.push((*spec, model_file.clone(), model_hash.clone()));
         models.push(report::ModelResult {
@@ -256,21 +275,42 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
             train: trained.summary,
             open_loop: open.summary,
             closed_loop: closed,
+            closed_loop_training_town: closed_training_town,
             model_file,
         });
     }
-    let expert = match &data.world {
-        Some(world) => Some(
-            closed_loop_stage(&out, "expert", None, &[], &cfg, world, &data.vehicle.name, false)?.summary,
-        ),
-        None => None,
+    let (expert, expert_training_town) = match &data.plans {
+        Some((test_plan, diagnostic)) => {
+            let vehicle = &data.vehicle.name;
+            let test = drive::stage(runner, "expert", None, &[], test_plan, vehicle, false)?;
+            let diag = match diagnostic {
+                Some(plan) => Some(
+                    drive::stage(
+                        runner,
+                        &format!("expert-in-{}", stem(&plan.town)),
+                        None,
+                        &[],
+                        plan,
+                        vehicle,
+                        false,
+                    )?
+                    .summary,
+                ),
+                None => None,
+            };
+            (Some(test.summary), diag)
+        }
+        None => (None, None),
     };
 
-    let feature_learning = match (&data.world, cfg.feature_learning.enabled) {
-        (Some(world), true) => Some(feature_learning(&cfg, &out, world, &trained_files)?),
+    let feature_learning = match (&data.plans, cfg.feature_learning.enabled) {
+        (Some((test_plan, _)), true) => Some(feature_learning(&cfg, runner, test_plan, &trained_files)?),
         _ => None,
     };
 
+    if runner.dry_run() {
+        return Ok(());
+    }
     // Report.
     let report = report::Report {
         preset: args.preset.clone(),
@@ -285,8 +325,15 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
         test_frames: test_table.index.frames.len(),
         models,
         expert,
+        expert_training_town,
         feature_learning,
         seconds: started.elapsed().as_secs_f64(),
+        code: report::CodeInfo {
+            ssil_version: env!("CARGO_PKG_VERSION").to_owned(),
+            fingerprint: code::program_fingerprint(code::embedded()).hex,
+            git: stage::git_describe(),
+            rustc: code::RUSTC.to_owned(),
+        },
     };
     let label_dirs: Vec<PathBuf> = data.train.iter().map(|(_, l, _)| l.dir.clone()).collect();
     let written = report::write(&report, &out, &drives, &label_dirs)?;
@@ -301,11 +348,11 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
 }
 
 /// Stages 1–3 on the synthetic world.
-fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
+fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> {
     let s = &cfg.simulate;
     // The simulated vehicle; its labels use the same parameters.
     let vehicle = VehicleParams::audi_q7_etron();
-    let sim = |town: &str, routes: u64, seconds: f64, lidar_beams: u32| SimulateArgs {
+    let sim = |town: &str, routes: u64, seconds: f64, lidar_beams: u32, perturb: bool| SimulateArgs {
         town: town.to_owned(),
         seed: cfg.seed,
         routes,
@@ -313,56 +360,49 @@ fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
         lidar_beams,
         lidar_columns: s.lidar_columns,
         vehicle: "q7".into(),
+        perturb,
         out: PathBuf::new(),
     };
-    let mut bags = Vec::new();
+    let mut drives = Vec::new();
     for town in &s.train_towns {
-        let d = sim_stage(
-            out,
+        let d = simulate::stage(
+            runner,
             &format!("simulate/{}", stem(town)),
-            &sim(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams),
+            &sim(
+                town,
+                s.routes_per_town,
+                s.seconds_per_route,
+                s.lidar_beams,
+                s.perturb,
+            ),
         )?;
-        for (r, hash) in d.summary.iter().zip(d.hashes()) {
-            bags.push((r.bag.clone(), hash));
-        }
+        drives.extend(simulate::drives(&d)?);
     }
-    let test = sim_stage(
-        out,
+    let test = simulate::stage(
+        runner,
         &format!("simulate/{}", stem(&s.test_town)),
-        &sim(&s.test_town, 1, s.test_seconds, 0),
+        &sim(&s.test_town, 1, s.test_seconds, 0, false),
     )?;
-    let test_bag = test
-        .summary
-        .first()
-        .context("the test town recorded no drive")?
-        .bag
-        .clone();
+    let test_drive = simulate::drives(&test)?
+        .into_iter()
+        .next()
+        .context("the test town recorded no drive")?;
 
     let mut train = Vec::new();
-    for (bag, hash) in &bags {
-        let drive = stem(&bag.to_string_lossy());
-        let name = format!("labels/{drive}");
-        let key = stage::key(
-            &name,
-            &(&cfg.labels, &vehicle.name, VERSION),
-            std::slice::from_ref(hash),
-        )?;
-        let labels = stage::run(&name, &out.join(&name), &key, |ctx| {
-            let ds = samples::open_bag(bag, Reference::Lidar, dataset_mcap::ReaderConfig::ssil())?;
-            labels::run(&ds, 0, &cfg.labels.odometry, &cfg.labels.k, &vehicle, &ctx.dir)
-        })?;
-        say_labels(&name, &labels);
-        let frames = bag_frames_stage(out, &drive, bag, hash, Reference::Lidar)?;
-        train.push((drive, labels, frames));
+    for drive in &drives {
+        let scene = stem(&drive.bag.to_string_lossy());
+        let name = format!("labels/{scene}");
+        let labels = labels::bag_stage(runner, &name, drive, &cfg.labels, &vehicle)?;
+        let frames = samples::bag_frames_stage(runner, &scene, drive, Reference::Lidar)?;
+        train.push((scene, labels, frames));
     }
-    let test_drive = stem(&test_bag.to_string_lossy());
-    let test_hash = test.hashes()[0].clone();
-    let test_frames = bag_frames_stage(out, &test_drive, &test_bag, &test_hash, Reference::Camera)?;
-    let world = World::new(&town_spec(&s.test_town)?, cfg.seed)?;
+    let test_scene = stem(&test_drive.bag.to_string_lossy());
+    let test_frames = samples::bag_frames_stage(runner, &test_scene, &test_drive, Reference::Camera)?;
+    let plans = closed_loop_plans(cfg)?;
     Ok(Prepared {
         train,
         test: vec![test_frames],
-        world: Some(world),
+        plans: Some(plans),
         vehicle,
         source: format!(
             "Synthetic world, seed {}. Training towns {} ({} × {:.0} s each, LiDAR {} beams × {} columns); held-out test town {}",
@@ -375,34 +415,6 @@ fn synthetic(cfg: &PipelineConfig, out: &Path) -> anyhow::Result<Prepared> {
             s.test_town
         ),
     })
-}
-
-/// A simulate stage: `args` (its `out` ignored) drive the expert and record MCAP into the
-/// stage directory; the stage is keyed by the arguments.
-fn sim_stage(out: &Path, name: &str, args: &SimulateArgs) -> anyhow::Result<Done<Vec<RunSummary>>> {
-    let key = stage::key(name, &(args, VERSION), &[])?;
-    let done = stage::run(name, &out.join(name), &key, |ctx| {
-        let runs = simulate(&SimulateArgs {
-            out: ctx.dir.clone(),
-            ..args.clone()
-        })?;
-        let files = runs.iter().map(|r| r.bag.clone()).collect();
-        Ok((runs, files))
-    })?;
-    let frames: usize = done.summary.iter().map(|r| r.frames).sum();
-    #[allow(clippy::cast_precision_loss)]
-    let rc =
-        done.summary.iter().map(|r| r.route_completion_pct).sum::<f64>() / done.summary.len().max(1) as f64;
-    say(
-        name,
-        &done,
-        &format!(
-            "{} drive(s), {frames} frames, vehicle {}, expert RC {rc:.1} %",
-            done.summary.len(),
-            args.vehicle
-        ),
-    );
-    Ok(done)
 }
 
 /// The paper's test split of a dataset, as shipped in `datasets/`.
@@ -427,7 +439,7 @@ fn recorded(
     root: &Path,
     source: &SourceOptions,
     cfg: &PipelineConfig,
-    out: &Path,
+    runner: &Runner,
 ) -> anyhow::Result<Prepared> {
     let ds = open_driving(kind, root, source)?;
     let mcap = kind
@@ -490,28 +502,17 @@ fn recorded(
     for &i in &train {
         let scene = stem(&scenes[i]);
         let name = format!("labels/{scene}");
-        let key = stage::key(&name, &(&cfg.labels, &vehicle.name, identity(i), VERSION), &[])?;
-        let labels = stage::run(&name, &out.join(&name), &key, |ctx| {
-            labels::run(
-                ds.as_ref(),
-                i,
-                &cfg.labels.odometry,
-                &cfg.labels.k,
-                &vehicle,
-                &ctx.dir,
-            )
-        })?;
-        say_labels(&name, &labels);
-        let frames = frames_stage(out, &scene, &identity(i), |dir| {
-            samples::extract(ds.as_ref(), i, expert(i).as_ref(), INPUT, dir)
+        let labels = labels::scene_stage(runner, &name, ds.as_ref(), i, &identity(i), &cfg.labels, &vehicle)?;
+        let frames = samples::frames_stage(runner, &scene, &identity(i), |dir| {
+            samples::extract(ds.as_ref(), i, expert(i).as_ref(), &[], samples::INPUT, dir)
         })?;
         prepared.push((scene, labels, frames));
     }
     let mut test_stages = Vec::new();
     for &i in &test {
         let scene = stem(&scenes[i]);
-        test_stages.push(frames_stage(out, &scene, &identity(i), |dir| {
-            samples::extract(ds.as_ref(), i, expert(i).as_ref(), INPUT, dir)
+        test_stages.push(samples::frames_stage(runner, &scene, &identity(i), |dir| {
+            samples::extract(ds.as_ref(), i, expert(i).as_ref(), &[], samples::INPUT, dir)
         })?);
     }
     Ok(Prepared {
@@ -527,30 +528,9 @@ fn recorded(
         ),
         train: prepared,
         test: test_stages,
-        world: None,
+        plans: None,
         vehicle,
     })
-}
-
-fn say_labels(name: &str, d: &Done<LabelsSummary>) {
-    let o = &d.summary.odometry;
-    let k1 = d
-        .summary
-        .scores
-        .iter()
-        .find(|x| x.source == "odometry" && x.predictor == "ackermann_k1");
-    say(
-        name,
-        d,
-        &format!(
-            "{} sweeps, APE {}, RPE {}, {} degenerate; k=1 label MSE {}",
-            o.frames,
-            o.ape_m.map_or("n/a".into(), |v| format!("{v:.3} m")),
-            o.rpe_m.map_or("n/a".into(), |v| format!("{v:.4} m/frame")),
-            o.degenerate,
-            k1.map_or("n/a".into(), |x| format!("{:.5} rad²", x.mse_rad2))
-        ),
-    );
 }
 
 /// The file stem of a town name or path (`town01`, `my-town`).
@@ -560,95 +540,34 @@ fn stem(s: &str) -> String {
         .map_or_else(|| s.to_owned(), |x| x.to_string_lossy().into_owned())
 }
 
-/// The frames stage of one of our simulated bags (content hash `hash`), SIL labels from its
-/// expert channel; `reference` as in [`samples::open_bag`].
-fn bag_frames_stage(
-    out: &Path,
-    scene: &str,
-    bag: &Path,
-    hash: &str,
-    reference: Reference,
-) -> anyhow::Result<Done<FrameIndexSummary>> {
-    frames_stage(
-        out,
-        scene,
-        &(hash, format!("{reference:?}").to_lowercase()),
-        |dir| {
-            let ds = samples::open_bag(bag, reference, dataset_mcap::ReaderConfig::ssil())?;
-            let expert = |i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad));
-            samples::extract(&ds, 0, &expert, INPUT, dir)
-        },
-    )
-}
-
-fn frames_stage(
-    out: &Path,
-    scene: &str,
-    input: &impl Serialize,
-    extract: impl FnOnce(&Path) -> anyhow::Result<(samples::FrameIndex, Vec<PathBuf>)>,
-) -> anyhow::Result<Done<FrameIndexSummary>> {
-    let name = format!("frames/{scene}");
-    let key = stage::key(&name, &(input, INPUT, VERSION), &[])?;
-    let d = stage::run(&name, &out.join(&name), &key, |ctx| {
-        let (index, files) = extract(&ctx.dir)?;
-        Ok((FrameIndexSummary::of(&index), files))
-    })?;
-    let skipped = if d.summary.skipped > 0 {
-        format!(", {} left out (see frames.json)", d.summary.skipped)
-    } else {
-        String::new()
+/// The closed loop's plans: the test town in each weather (each with its episode seed), and the
+/// first training town in the weather of its first training drive when the diagnostic is on.
+fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<EvalPlan>)> {
+    let c = &cfg.closed_loop;
+    let test_world = World::new(&town_spec(&cfg.simulate.test_town)?, cfg.seed)?;
+    let weathers = c
+        .weathers
+        .clone()
+        .unwrap_or_else(|| test_world.weather_names().to_vec());
+    let test = EvalPlan {
+        town: cfg.simulate.test_town.clone(),
+        routes: c.routes,
+        route_length_m: c.route_length_m,
+        episodes: weathers.into_iter().zip(cfg.seed..).collect(),
     };
-    say(
-        &name,
-        &d,
-        &format!(
-            "{} frames of {}×{}{skipped}",
-            d.summary.frames, d.summary.width, d.summary.height
-        ),
-    );
-    Ok(d)
-}
-
-#[allow(clippy::too_many_arguments)] // the stage's inputs, each used once in its key
-fn closed_loop_stage(
-    out: &Path,
-    label: &str,
-    policy: Option<&Policy>,
-    model_hash: &[String],
-    cfg: &PipelineConfig,
-    world: &World,
-    vehicle: &str,
-    record: bool,
-) -> anyhow::Result<Done<drive::ClosedLoopSummary>> {
-    let name = format!("closed-loop/{label}");
-    let key = stage::key(
-        &name,
-        &(
-            &cfg.closed_loop,
-            &cfg.simulate.test_town,
-            cfg.seed,
-            vehicle,
-            record,
-            VERSION,
-        ),
-        model_hash,
-    )?;
-    let cl = &cfg.closed_loop;
-    let d = stage::run(&name, &out.join(&name), &key, |ctx| {
-        let v = sim_vehicle(vehicle)?;
-        drive::run(world, &v, policy, cl, record, label, &ctx.dir)
-    })?;
-    say(
-        &name,
-        &d,
-        &format!(
-            "{} routes: RC {:.1} %, DS {:.1} %",
-            d.summary.routes.len(),
-            d.summary.route_completion_pct,
-            d.summary.driving_score_pct
-        ),
-    );
-    Ok(d)
+    let diagnostic = match (c.training_town_diagnostic, cfg.simulate.train_towns.first()) {
+        (true, Some(town)) => {
+            let world = World::new(&town_spec(town)?, cfg.seed)?;
+            Some(EvalPlan {
+                town: town.clone(),
+                routes: c.routes,
+                route_length_m: c.route_length_m,
+                episodes: vec![(world.weather().name.to_owned(), cfg.seed)],
+            })
+        }
+        _ => None,
+    };
+    Ok((test, diagnostic))
 }
 
 /// Table V on the synthetic world: a small labelled drive with `feature_learning.vehicle`; SIL
@@ -656,8 +575,8 @@ fn closed_loop_stage(
 /// on it; both driven closed loop with that vehicle.
 fn feature_learning(
     cfg: &PipelineConfig,
-    out: &Path,
-    world: &World,
+    runner: &Runner,
+    plan: &EvalPlan,
     trained: &[(config::ModelSpec, PathBuf, Vec<String>)],
 ) -> anyhow::Result<report::FeatureLearningResult> {
     use self::config::{Conditioning, ModelSpec};
@@ -669,8 +588,8 @@ fn feature_learning(
         .with_context(|| format!("feature_learning: {} was not trained", ssil.name()))?;
     // A different episode seed: not a replay of a training drive.
     let seed = cfg.seed + 1000;
-    let sim = sim_stage(
-        out,
+    let sim = simulate::stage(
+        runner,
         &format!("simulate/{}-{}", stem(&f.town), f.vehicle),
         &SimulateArgs {
             town: f.town.clone(),
@@ -680,17 +599,16 @@ fn feature_learning(
             lidar_beams: 0,
             lidar_columns: cfg.simulate.lidar_columns,
             vehicle: f.vehicle.clone(),
+            perturb: false,
             out: PathBuf::new(),
         },
     )?;
-    let bag = sim
-        .summary
-        .first()
-        .context("no small labelled drive")?
-        .bag
-        .clone();
-    let scene = format!("{}-{}", stem(&bag.to_string_lossy()), f.vehicle);
-    let frames = bag_frames_stage(out, &scene, &bag, &sim.hashes()[0], Reference::Camera)?;
+    let drive = simulate::drives(&sim)?
+        .into_iter()
+        .next()
+        .context("no small labelled drive")?;
+    let scene = format!("{}-{}", stem(&drive.bag.to_string_lossy()), f.vehicle);
+    let frames = samples::bag_frames_stage(runner, &scene, &drive, Reference::Camera)?;
     let small = [TrainingDrive {
         frames: FrameTable::load(&frames.dir)?,
         targets: labels::Targets::default(),
@@ -712,12 +630,8 @@ fn feature_learning(
         if fine_tune.is_some() {
             inputs.extend(features_hash.iter().cloned());
         }
-        let key = stage::key(
-            &name,
-            &(sil, &cfg.train, cfg.seed, fine_tune.is_some(), VERSION),
-            &inputs,
-        )?;
-        let t = stage::run(&name, &out.join(&name), &key, |ctx| {
+        let key_config = (sil, &cfg.train, cfg.seed, fine_tune.is_some());
+        let t = runner.run(&name, &key_config, &inputs, |ctx| {
             learn::train(&sil, &cfg.train, cfg.seed, &small, fine_tune.as_ref(), ctx)
         })?;
         say(
@@ -729,13 +643,12 @@ fn feature_learning(
             ),
         );
         let policy = Policy::load(&t.path("model.safetensors"), t.summary.target_scale_rad)?;
-        let closed = closed_loop_stage(
-            out,
+        let closed = drive::stage(
+            runner,
             &label,
             Some(&policy),
             &t.hashes(),
-            cfg,
-            world,
+            plan,
             &f.vehicle,
             false,
         )?;

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::config::{Backbone, Conditioning, ModelSpec, PipelineConfig, Predictor, Supervision};
-use super::drive::ClosedLoopSummary;
+use super::drive::{ClosedLoopSummary, RouteResult};
 use super::labels::LabelsSummary;
 use super::learn::{OpenLoopSummary, TrainSummary, TrainingDrive};
 use super::plots;
@@ -25,6 +25,8 @@ pub struct ModelResult {
     pub open_loop: OpenLoopSummary,
     /// Closed loop on the test town (synthetic data only).
     pub closed_loop: Option<ClosedLoopSummary>,
+    /// Closed loop in the first training town (the diagnostic), when run.
+    pub closed_loop_training_town: Option<ClosedLoopSummary>,
     /// The kept weights.
     pub model_file: PathBuf,
 }
@@ -61,10 +63,28 @@ pub struct Report {
     pub models: Vec<ModelResult>,
     /// The expert driving the same closed-loop routes (synthetic data only).
     pub expert: Option<ClosedLoopSummary>,
+    /// The expert on the training-town diagnostic's routes, when run.
+    pub expert_training_town: Option<ClosedLoopSummary>,
     /// Table V, when run.
     pub feature_learning: Option<FeatureLearningResult>,
     /// Wall-clock seconds of this run (cached stages cost nothing).
     pub seconds: f64,
+    /// The code the report came from.
+    pub code: CodeInfo,
+}
+
+/// The code a report came from.
+#[derive(Debug, Clone, Serialize)]
+pub struct CodeInfo {
+    /// `ssil --version`.
+    pub ssil_version: String,
+    /// Fingerprint of the whole program's sources (hex; the stages' keys use parts of it).
+    pub fingerprint: String,
+    /// The git commit of the build (`-dirty` when tracked files differed), if built from a
+    /// checkout.
+    pub git: Option<String>,
+    /// `rustc -V` of the build.
+    pub rustc: String,
 }
 
 /// The paper's Table I (A2D2 SIL, A2D2 SSIL, nuScenes SIL, nuScenes SSIL) and Table II (RC SIL,
@@ -150,21 +170,42 @@ pub fn markdown(r: &Report) -> String {
     let _ = writeln!(
         o,
         "{} ({train_frames} training frames, {} test frames). Vehicle {} for the labels. Every network sees the front \
-         camera at 256 × 64 and the route instruction. Models are selected on the last {:.0} % of each training drive, \
-         never on the test data. This run took {:.0} s (cached stages are reused).\n",
+         camera at 256 × 64 and the route instruction, and outputs the steering-wheel angle; in closed loop the network \
+         steers and the simulator controls the speed. Models are selected on {:.0} % of each training drive, held out in \
+         stretches spread over the drive, never on the test data. This run took {:.0} s (cached stages are reused).\n",
         r.source,
         r.test_frames,
         r.vehicle,
         100.0 * c.train.validation_fraction,
         r.seconds
     );
-    if r.expert.is_some() {
+    if let Some(e) = &r.expert {
+        let weathers: Vec<&str> = e.per_weather.iter().map(|w| w.weather.as_str()).collect();
         let _ = writeln!(
             o,
-            "Closed loop: {} route(s) of the test town, at most {:.0} s each.\n",
-            c.closed_loop.routes, c.closed_loop.max_seconds_per_route
+            "Closed loop: {} evaluation route(s) of {}{}, each driven in {} weather(s) ({}), each weather its own episode \
+             seed; a drive ends when the route is completed, failed, or at the CARLA route timeout (0.8 s/m + 5 s). \
+             Scores are means over every route and weather.\n",
+            c.closed_loop.routes,
+            e.town,
+            c.closed_loop
+                .route_length_m
+                .map_or(String::new(), |[lo, hi]| format!(" ({lo:.0}–{hi:.0} m)")),
+            weathers.len(),
+            weathers.join(", ")
         );
     }
+    let _ = writeln!(
+        o,
+        "Code: ssil {}, source fingerprint `{}`, {}, {}.\n",
+        r.code.ssil_version,
+        &r.code.fingerprint[..16.min(r.code.fingerprint.len())],
+        r.code.git.as_ref().map_or_else(
+            || "not built from a git checkout".to_owned(),
+            |g| format!("git {g}")
+        ),
+        r.code.rustc
+    );
     let _ = writeln!(
         o,
         "Units: steering-wheel angle in rad (positive = right), MSE in rad². The paper's numbers are from real datasets \
@@ -176,7 +217,7 @@ pub fn markdown(r: &Report) -> String {
     let _ = writeln!(o, "## Table I — open-loop MSE on the test town\n");
     let _ = writeln!(
         o,
-        "| network | SIL | SSIL | predicting 0 | paper A2D2 SIL / SSIL | paper nuScenes SIL / SSIL |\n|---|---|---|---|---|---|"
+        "| network | SIL | SSIL | predicting 0 | per-instruction mean SIL / SSIL | paper A2D2 SIL / SSIL | paper nuScenes SIL / SSIL |\n|---|---|---|---|---|---|---|"
     );
     let mut networks: Vec<(Backbone, Conditioning)> = Vec::new();
     for m in &r.models {
@@ -193,10 +234,12 @@ pub fn markdown(r: &Report) -> String {
         let paper = paper_numbers(b, cnd);
         let _ = writeln!(
             o,
-            "| {name} | {} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} / {} | {} | {} |",
             opt(sil.map(|m| m.open_loop.mse_rad2), 4),
             opt(ssil.map(|m| m.open_loop.mse_rad2), 4),
             opt(zero, 4),
+            opt(sil.map(|m| m.open_loop.instruction_mean_baseline_mse_rad2), 4),
+            opt(ssil.map(|m| m.open_loop.instruction_mean_baseline_mse_rad2), 4),
             paper.map_or("—".into(), |p| format!("{} / {}", p.0[0], p.0[1])),
             paper.map_or("—".into(), |p| format!("{} / {}", p.0[2], p.0[3])),
         );
@@ -251,6 +294,7 @@ pub fn markdown(r: &Report) -> String {
                 "| expert (reference) | {:.1} | | {:.1} | | | |",
                 e.route_completion_pct, e.driving_score_pct
             );
+            closed_loop_details(&mut o, r, e);
         }
         None => {
             let _ = writeln!(o, "\nNo closed loop on recorded data: it needs the simulator.");
@@ -382,6 +426,7 @@ pub fn markdown(r: &Report) -> String {
             }
         }
     }
+    lead_table(&mut o, r);
     let flagged: usize = r.labels.iter().map(|(_, l)| l.odometry.degenerate).sum();
     let _ = writeln!(
         o,
@@ -399,17 +444,18 @@ pub fn markdown(r: &Report) -> String {
     // Training.
     let _ = writeln!(
         o,
-        "\n## Training\n\n| model | train / val samples | skipped | epochs | best epoch | val MSE (own labels) | ms/step | resumed |\n|---|---|---|---|---|---|---|---|"
+        "\n## Training\n\n| model | train / val samples | skipped | perturbed (left out) | epochs | best epoch | val MSE (own labels) | ms/step | resumed |\n|---|---|---|---|---|---|---|---|---|"
     );
     for m in &r.models {
         let t = &m.train;
         let _ = writeln!(
             o,
-            "| {} | {} / {} | {} | {} | {} | {} | {:.0} | {} |",
+            "| {} | {} / {} | {} | {} | {} | {} | {} | {:.0} | {} |",
             m.spec.name(),
             t.train_samples,
             t.val_samples,
             t.skipped_frames,
+            t.perturbed_frames,
             t.history.len(),
             t.best_epoch.map_or("—".into(), |e| (e + 1).to_string()),
             opt(t.val_mse_rad2, 4),
@@ -433,6 +479,166 @@ pub fn markdown(r: &Report) -> String {
     o
 }
 
+/// A model must reach this DS (%) in closed loop before its agreement with its twin counts.
+const MEANINGFUL_DS_PCT: f64 = 20.0;
+
+/// Per-weather scores, the training-town diagnostic and every drive's outcome.
+fn closed_loop_details(o: &mut String, r: &Report, expert: &ClosedLoopSummary) {
+    let weathers: Vec<&str> = expert.per_weather.iter().map(|w| w.weather.as_str()).collect();
+    let _ = writeln!(o, "\nDS % per weather of the test town (RC % in brackets):\n");
+    let _ = writeln!(
+        o,
+        "| model | {} | mean |\n|---|{}---|",
+        weathers.join(" | "),
+        "---|".repeat(weathers.len())
+    );
+    let row = |name: &str, c: &ClosedLoopSummary| {
+        let cells: Vec<String> = weathers
+            .iter()
+            .map(|w| {
+                c.per_weather
+                    .iter()
+                    .find(|x| x.weather == *w)
+                    .map_or("—".into(), |x| {
+                        format!("{:.1} ({:.1})", x.driving_score_pct, x.route_completion_pct)
+                    })
+            })
+            .collect();
+        format!(
+            "| {name} | {} | {:.1} ({:.1}) |",
+            cells.join(" | "),
+            c.driving_score_pct,
+            c.route_completion_pct
+        )
+    };
+    for m in &r.models {
+        if let Some(c) = &m.closed_loop {
+            let _ = writeln!(o, "{}", row(&format!("`{}`", m.spec.name()), c));
+        }
+    }
+    let _ = writeln!(o, "{}", row("expert", expert));
+    if let Some(e) = &r.expert_training_town {
+        let _ = writeln!(
+            o,
+            "\nDiagnostic: the same models in the training town {} ({}), where they learnt to drive: it separates \
+             \"cannot drive\" from \"cannot generalise\".\n\n| model | RC % | DS % |\n|---|---|---|",
+            e.town,
+            e.per_weather.first().map_or("", |w| w.weather.as_str())
+        );
+        for m in &r.models {
+            if let Some(c) = &m.closed_loop_training_town {
+                let _ = writeln!(
+                    o,
+                    "| `{}` | {:.1} | {:.1} |",
+                    m.spec.name(),
+                    c.route_completion_pct,
+                    c.driving_score_pct
+                );
+            }
+        }
+        let _ = writeln!(
+            o,
+            "| expert | {:.1} | {:.1} |",
+            e.route_completion_pct, e.driving_score_pct
+        );
+    }
+    let _ = writeln!(
+        o,
+        "\nEvery drive of the test town (outcome, RC %, DS %):\n\n| model | {} |\n|---|{}",
+        (0..expert.routes.len())
+            .map(|i| {
+                let x = &expert.routes[i];
+                format!("{} m, {}", x.route_length_m.round(), x.weather)
+            })
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(expert.routes.len())
+    );
+    let cells = |c: &ClosedLoopSummary| {
+        c.routes
+            .iter()
+            .map(|x| {
+                format!(
+                    "{} {:.0}/{:.0}",
+                    x.outcome(),
+                    x.route_completion_pct,
+                    x.driving_score_pct
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(" | ")
+    };
+    for m in &r.models {
+        if let Some(c) = &m.closed_loop {
+            let _ = writeln!(o, "| `{}` | {} |", m.spec.name(), cells(c));
+        }
+    }
+    let _ = writeln!(o, "| expert | {} |", cells(expert));
+}
+
+/// The pseudo labels against the expert's command at several look-aheads (drives that record
+/// the command).
+fn lead_table(o: &mut String, r: &Report) {
+    let mut pooled: Vec<(String, usize, usize, f64)> = Vec::new();
+    for (_, l) in &r.labels {
+        for s in &l.lead_scores {
+            match pooled
+                .iter_mut()
+                .find(|p| p.0 == s.predictor && p.1 == s.lead_frames)
+            {
+                Some(p) => {
+                    p.3 += s.mse_rad2 * s.valid as f64;
+                    p.2 += s.valid;
+                }
+                None => pooled.push((
+                    s.predictor.clone(),
+                    s.lead_frames,
+                    s.valid,
+                    s.mse_rad2 * s.valid as f64,
+                )),
+            }
+        }
+    }
+    if pooled.is_empty() {
+        return;
+    }
+    let mut leads: Vec<usize> = pooled.iter().map(|p| p.1).collect();
+    leads.sort_unstable();
+    leads.dedup();
+    let chosen = r
+        .labels
+        .first()
+        .and_then(|(_, l)| l.lead_frames.get("ackermann_k1").copied())
+        .unwrap_or(r.config.labels.lead_frames);
+    let _ = writeln!(
+        o,
+        "\nThe same labels (odometry) against the **expert's command**, the label of frame i + lead against the command of \
+         frame i (MSE rad²). SSIL trains on lead `labels.lead_frames` + k / 2 (k = 1: {chosen}): the command of a frame \
+         shapes the motion after it, through the actuator's lag, and an interval-k label describes the arc centred k / 2 \
+         frames back.\n\n| predictor | {} |\n|---|{}",
+        leads
+            .iter()
+            .map(|l| format!("lead {l}"))
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(leads.len())
+    );
+    let mut names: Vec<&str> = pooled.iter().map(|p| p.0.as_str()).collect();
+    names.dedup();
+    for name in names {
+        let cells: Vec<String> = leads
+            .iter()
+            .map(|l| {
+                pooled
+                    .iter()
+                    .find(|p| p.0 == name && p.1 == *l)
+                    .map_or("—".into(), |p| format!("{:.5}", p.3 / p.2.max(1) as f64))
+            })
+            .collect();
+        let _ = writeln!(o, "| {name} | {} |", cells.join(" | "));
+    }
+}
+
 /// Plain statements comparing our results with the paper's claims.
 fn findings(r: &Report) -> Vec<String> {
     let mut out = Vec::new();
@@ -443,28 +649,42 @@ fn findings(r: &Report) -> Vec<String> {
             continue;
         };
         let ratio = ss.open_loop.mse_rad2 / m.open_loop.mse_rad2;
-        let dds = match (&ss.closed_loop, &m.closed_loop) {
-            (Some(a), Some(b)) => a.driving_score_pct - b.driving_score_pct,
-            _ => 0.0,
+        let (dds, min_ds) = match (&ss.closed_loop, &m.closed_loop) {
+            (Some(a), Some(b)) => (
+                Some(a.driving_score_pct - b.driving_score_pct),
+                Some(a.driving_score_pct.min(b.driving_score_pct)),
+            ),
+            _ => (None, None),
         };
-        let verdict = if (0.8..=1.25).contains(&ratio) && dds.abs() <= 10.0 {
-            "agrees with the paper (SSIL ≈ SIL)"
-        } else {
-            "does **not** match the paper's SSIL ≈ SIL"
+        // Both must beat the image-blind baseline clearly and drive a meaningful part of the
+        // routes before their agreement says anything.
+        let beats =
+            |x: &ModelResult| x.open_loop.mse_rad2 <= 0.8 * x.open_loop.instruction_mean_baseline_mse_rad2;
+        let meaningful = beats(m) && beats(ss) && min_ds.is_none_or(|d| d >= MEANINGFUL_DS_PCT);
+        let close = (0.8..=1.25).contains(&ratio) && dds.is_none_or(|d| d.abs() <= 10.0);
+        let verdict = match (meaningful, close) {
+            (true, true) => "agrees with the paper (SSIL ≈ SIL)",
+            (true, false) => "does **not** match the paper's SSIL ≈ SIL",
+            (false, _) => {
+                "**inconclusive**: one or both models do not clearly beat the per-instruction mean or do not drive a \
+                 meaningful part of the routes"
+            }
         };
         out.push(format!(
-            "{}: SSIL/SIL open-loop MSE ratio {ratio:.2}, DS difference {dds:+.1} points — {verdict}.",
-            m.spec.network_name()
+            "{}: SSIL/SIL open-loop MSE ratio {ratio:.2}, DS difference {} points — {verdict}.",
+            m.spec.network_name(),
+            dds.map_or("n/a".into(), |d| format!("{d:+.1}"))
         ));
     }
     for m in &r.models {
-        if m.open_loop.mse_rad2 >= m.open_loop.zero_baseline_mse_rad2 {
+        let base = m.open_loop.instruction_mean_baseline_mse_rad2;
+        if m.open_loop.mse_rad2 >= base {
             out.push(format!(
-                "`{}` does not beat always steering straight in open loop ({:.4} vs {:.4} rad²): it has not learnt to \
-                 generalise to the test town.",
+                "`{}` does not beat the per-instruction mean of its training targets in open loop ({:.4} vs {:.4} rad²): \
+                 on the test town it uses the camera no better than no camera at all.",
                 m.spec.name(),
                 m.open_loop.mse_rad2,
-                m.open_loop.zero_baseline_mse_rad2
+                base
             ));
         }
     }
@@ -532,11 +752,22 @@ fn findings(r: &Report) -> Vec<String> {
         && best < 0.5 * expert.driving_score_pct
     {
         out.push(format!(
-                "Closed loop, every model is far from the expert (best DS {:.1} % vs {:.1} %): with this little training data and \
-                 no noise injection in the recordings, covariate shift dominates; read Table II as a smoke test of the loop, \
-                 not as evidence for or against the paper.",
-                best, expert.driving_score_pct
+            "Closed loop, every model is far from the expert (best DS {:.1} % vs {:.1} %): read Table II as a test of the \
+             loop, not as evidence for or against the paper.",
+            best, expert.driving_score_pct
+        ));
+    }
+    if let Some(e) = &r.expert {
+        let short: Vec<&RouteResult> = e.routes.iter().filter(|x| x.status != "completed").collect();
+        if !short.is_empty() {
+            out.push(format!(
+                "The expert did not complete {} of its {} evaluation drives ({}): those routes measure the simulator, not the \
+                 networks.",
+                short.len(),
+                e.routes.len(),
+                short.iter().map(|x| x.outcome()).collect::<Vec<_>>().join(", ")
             ));
+        }
     }
     out
 }

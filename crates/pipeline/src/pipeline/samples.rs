@@ -15,7 +15,10 @@ use driving_net::{ImageShape, Labels, SampleSource};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
+use super::simulate::Drive;
+use super::stage::{Done, Runner, say};
 use crate::fsio::{progress_bar, read_text, write_atomic};
+use crate::simulate_cmd::PerturbationFile;
 
 /// One frame's recorded values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -33,6 +36,10 @@ pub struct FrameMeta {
     pub measured_sw_rad: Option<f64>,
     /// Speed, m/s.
     pub speed_mps: Option<f64>,
+    /// The steering command of this frame carried a perturbation pulse (recordings with
+    /// recoveries; see `driving_sim::perturbation`): training leaves it out.
+    #[serde(default)]
+    pub perturbed: bool,
 }
 
 /// `frames.json`.
@@ -175,6 +182,7 @@ pub fn extract(
     ds: &dyn DrivingDataset,
     scene: usize,
     expert: &dyn Fn(usize) -> anyhow::Result<Option<f64>>,
+    perturbed: &[usize],
     shape: ImageShape,
     dir: &Path,
 ) -> anyhow::Result<(FrameIndex, Vec<PathBuf>)> {
@@ -212,6 +220,7 @@ pub fn extract(
             expert_sw_rad: expert(i)?.or(frame.steering_wheel_angle_rad),
             measured_sw_rad: frame.steering_wheel_angle_rad,
             speed_mps: frame.speed_mps,
+            perturbed: perturbed.binary_search(&i).is_ok(),
         });
     }
     bar.finish_and_clear();
@@ -230,6 +239,82 @@ pub fn extract(
     write_atomic(&img, &pixels)?;
     write_atomic(&meta, serde_json::to_string(&index)?.as_bytes())?;
     Ok((index, vec![img, meta]))
+}
+
+/// The input size of every pipeline network (both CPU presets): 3 × 64 × 256.
+pub const INPUT: ImageShape = ImageShape {
+    channels: 3,
+    height: 64,
+    width: 256,
+};
+
+/// The frames stage of one of our simulated drives, SIL labels from its expert channel and
+/// the perturbed frames from its perturbation record; `reference` as in [`open_bag`].
+///
+/// # Errors
+/// When the bag or its perturbation record cannot be read or no frame is usable.
+pub fn bag_frames_stage(
+    runner: &Runner,
+    scene: &str,
+    drive: &Drive,
+    reference: Reference,
+) -> anyhow::Result<Done<FrameIndexSummary>> {
+    let perturbation_hash = drive.perturbation.as_ref().map(|(_, h)| h);
+    frames_stage(
+        runner,
+        scene,
+        &(
+            &drive.hash,
+            perturbation_hash,
+            format!("{reference:?}").to_lowercase(),
+        ),
+        |dir| {
+            let ds = open_bag(&drive.bag, reference, ReaderConfig::ssil())?;
+            let expert = |i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad));
+            let mut perturbed = match &drive.perturbation {
+                Some((file, _)) => {
+                    let record: PerturbationFile = serde_json::from_str(&read_text(file)?)
+                        .with_context(|| format!("{}: malformed", file.display()))?;
+                    record.perturbed_frames
+                }
+                None => Vec::new(),
+            };
+            perturbed.sort_unstable();
+            extract(&ds, 0, &expert, &perturbed, INPUT, dir)
+        },
+    )
+}
+
+/// The frames stage `frames/<scene>`: `extract` writes the frames into the stage directory,
+/// keyed by `input` (what identifies the source) and the input size.
+///
+/// # Errors
+/// What `extract` returns.
+pub fn frames_stage(
+    runner: &Runner,
+    scene: &str,
+    input: &impl Serialize,
+    extract: impl FnOnce(&Path) -> anyhow::Result<(FrameIndex, Vec<PathBuf>)>,
+) -> anyhow::Result<Done<FrameIndexSummary>> {
+    let name = format!("frames/{scene}");
+    let d = runner.run(&name, &(input, INPUT), &[], |ctx| {
+        let (index, files) = extract(&ctx.dir)?;
+        Ok((FrameIndexSummary::of(&index), files))
+    })?;
+    let skipped = if d.summary.skipped > 0 {
+        format!(", {} left out (see frames.json)", d.summary.skipped)
+    } else {
+        String::new()
+    };
+    say(
+        &name,
+        &d,
+        &format!(
+            "{} frames of {}×{}{skipped}",
+            d.summary.frames, d.summary.width, d.summary.height
+        ),
+    );
+    Ok(d)
 }
 
 /// RGB bytes (`height × width × 3`, row-major) → channel-major network input in [-1, 1].

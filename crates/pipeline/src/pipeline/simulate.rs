@@ -1,0 +1,85 @@
+//! The simulate stage: the expert drives a town and its runs are recorded as ROS 2 MCAP.
+
+use anyhow::Context as _;
+
+use super::stage::{Done, Runner, say};
+use crate::simulate_cmd::{RunSummary, SimulateArgs, simulate};
+
+/// The simulate stage `name`: `args` (their `out` ignored) drive the expert and record MCAP
+/// into the stage directory; the stage is keyed by the arguments.
+///
+/// # Errors
+/// On simulator or IO failures, or a drive that recorded nothing.
+pub fn stage(runner: &Runner, name: &str, args: &SimulateArgs) -> anyhow::Result<Done<Vec<RunSummary>>> {
+    let done = runner.run(name, args, &[], |ctx| {
+        let runs = simulate(&SimulateArgs {
+            out: ctx.dir.clone(),
+            ..args.clone()
+        })?;
+        let files = runs
+            .iter()
+            .flat_map(|r| std::iter::once(r.bag.clone()).chain(r.perturbation.clone()))
+            .collect();
+        Ok((runs, files))
+    })?;
+    let frames: usize = done.summary.iter().map(|r| r.frames).sum();
+    #[allow(clippy::cast_precision_loss)]
+    let rc =
+        done.summary.iter().map(|r| r.route_completion_pct).sum::<f64>() / done.summary.len().max(1) as f64;
+    say(
+        name,
+        &done,
+        &format!(
+            "{} drive(s), {frames} frames, vehicle {}, expert RC {rc:.1} %",
+            done.summary.len(),
+            args.vehicle
+        ),
+    );
+    let perturbed: usize = done.summary.iter().map(|r| r.perturbed_frames).sum();
+    if perturbed > 0 {
+        tracing::info!(stage = name, perturbed, "frames inside perturbation pulses");
+    }
+    if done.summary.is_empty() {
+        return Err(anyhow::anyhow!("{name}: recorded no drive")).context("simulate");
+    }
+    Ok(done)
+}
+
+/// One recorded drive of a simulate stage: the bag and its content hash, and the perturbation
+/// record with its hash when the drive was perturbed.
+#[derive(Debug, Clone)]
+pub struct Drive {
+    /// The bag.
+    pub bag: std::path::PathBuf,
+    /// Its hash (as [`Done::hashes`]).
+    pub hash: String,
+    /// `<bag>.perturbation.json` and its hash.
+    pub perturbation: Option<(std::path::PathBuf, String)>,
+}
+
+/// The drives of a finished simulate stage.
+///
+/// # Errors
+/// When a drive's file is not among the stage's outputs.
+pub fn drives(done: &Done<Vec<RunSummary>>) -> anyhow::Result<Vec<Drive>> {
+    let rel = |p: &std::path::Path| -> anyhow::Result<String> {
+        Ok(p.strip_prefix(&done.dir)
+            .with_context(|| format!("{} is outside {}", p.display(), done.dir.display()))?
+            .to_string_lossy()
+            .into_owned())
+    };
+    done.summary
+        .iter()
+        .map(|r| {
+            let perturbation = match &r.perturbation {
+                Some(p) => Some((p.clone(), done.hash_of(&rel(p)?)?)),
+                None => None,
+            };
+            Ok(Drive {
+                bag: r.bag.clone(),
+                hash: done.hash_of(&rel(&r.bag)?)?,
+                perturbation,
+            })
+        })
+        .collect()
+}
