@@ -177,13 +177,19 @@ impl NetConfig {
         )
     }
 
-    /// Latent TransFuser, CPU-sized.
+    /// Latent TransFuser, CPU-sized, with the flatten readout: CACA never mixes tokens, so
+    /// TransFuser's global average pool averaged away where the road lies in the image, and the
+    /// network fitted only the per-instruction mean (quick preset, seed 1: validation MSE
+    /// 1.30 rad² against PilotNet's 0.04). [`Self::transfuser_paper`] keeps the mean pool.
     #[must_use]
     pub fn transfuser_cpu(conditioning: ConditioningConfig) -> Self {
-        Self::with(
-            BackboneConfig::LatentTransFuser(TransFuserConfig::cpu()),
-            conditioning,
-        )
+        Self {
+            readout: Readout::Flatten,
+            ..Self::with(
+                BackboneConfig::LatentTransFuser(TransFuserConfig::cpu()),
+                conditioning,
+            )
+        }
     }
 
     /// Latent TransFuser with the 2022 code's shapes.

@@ -37,6 +37,11 @@ pub trait SampleSource: Sync {
     /// # Errors
     /// When the sample cannot be produced.
     fn read(&self, index: usize, image: &mut [f32]) -> Result<Labels>;
+
+    /// Called by [`crate::Trainer::fit`] before every training epoch (also the one a resumed
+    /// training continues), so a source can vary its augmentation by epoch deterministically:
+    /// each sample is read once per epoch, whatever the threads' order. Does nothing by default.
+    fn start_epoch(&self, _epoch: usize) {}
 }
 
 /// Samples held in memory.

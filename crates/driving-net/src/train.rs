@@ -426,6 +426,7 @@ impl Trainer {
         let mut lr = base_lr;
         while self.state.epoch < self.config.epochs {
             let epoch = self.state.epoch;
+            train.start_epoch(epoch);
             let pos: u128 = self
                 .state
                 .epoch_rng_pos

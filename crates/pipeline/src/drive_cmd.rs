@@ -40,6 +40,10 @@ pub struct DriveArgs {
     /// The weather (default: the one the seed draws from the town's list).
     #[arg(long)]
     pub weather: Option<String>,
+    /// End a drive whose route completion has not grown for this long, seconds (default: only
+    /// the CARLA criteria end it).
+    #[arg(long)]
+    pub stall_time_s: Option<f64>,
     /// The ego vehicle preset.
     #[arg(long, default_value = "q7")]
     pub vehicle: String,
@@ -58,6 +62,11 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
         Some(_) => bail!("--route-length-m must be MIN,MAX with 0 < MIN ≤ MAX"),
         None => None,
     };
+    if let Some(t) = args.stall_time_s
+        && !(t > 0.0 && t.is_finite())
+    {
+        bail!("--stall-time-s must be positive");
+    }
     if let Some(w) = &args.weather
         && driving_sim::Weather::by_name(w).is_none()
     {
@@ -97,6 +106,7 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
         routes: args.routes,
         route_length_m,
         episodes: vec![(weather, args.seed)],
+        stall_time_s: args.stall_time_s,
     };
     let (summary, _) = drive::run(
         &plan,

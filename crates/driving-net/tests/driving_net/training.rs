@@ -4,13 +4,13 @@ use std::ops::ControlFlow;
 use std::path::PathBuf;
 
 use driving_net::{
-    ConditioningConfig, Event, ImageShape, InMemorySamples, Labels, LrSchedule, Model, NetConfig,
-    SampleSource, TrainConfig, Trainer, evaluate_mse,
+    BackboneConfig, ConditioningConfig, Event, ImageShape, InMemorySamples, Labels, LrSchedule, Model,
+    NetConfig, Readout, SampleSource, TrainConfig, Trainer, evaluate_mse,
 };
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 
-use crate::nets::{tiny_conditionings, tiny_config, tiny_pilotnet};
+use crate::nets::{tiny_conditionings, tiny_config, tiny_pilotnet, tiny_transfuser};
 
 fn tmp(name: &str) -> PathBuf {
     let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
@@ -86,6 +86,80 @@ fn overfits_a_tiny_dataset() {
     assert!(report.completed);
     assert_eq!(report.global_step, 120);
     assert!(after < 0.01 && after < before / 10.0, "mse {before} → {after}");
+}
+
+/// `n` noise images with a bright vertical bar at a random column; the target is the bar's
+/// column (−1 left … 1 right) plus an offset per instruction: only *where* something is in the
+/// image tells the target.
+fn bar_dataset(shape: ImageShape, n: usize, seed: u64) -> InMemorySamples {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut s = InMemorySamples::new(shape);
+    let (h, w) = (shape.height, shape.width);
+    for i in 0..n {
+        let col = (rng.next_u32() as usize) % (w - 2);
+        let mut img = vec![0f32; shape.len()];
+        for c in 0..shape.channels {
+            for y in 0..h {
+                for x in 0..w {
+                    let noise = rng.next_u32() as f32 / u32::MAX as f32 * 0.2 - 0.6;
+                    img[(c * h + y) * w + x] = if (col..col + 2).contains(&x) { 0.8 } else { noise };
+                }
+            }
+        }
+        let instruction = i % 4;
+        let target = 2.0 * col as f32 / (w - 2) as f32 - 1.0 + [0.0, -0.3, 0.3, 0.1][instruction];
+        s.push(
+            &img,
+            Labels {
+                instruction,
+                target,
+                weight: 1.0,
+            },
+        )
+        .unwrap();
+    }
+    s
+}
+
+/// Latent TransFuser with CACA, read out as the pipeline's CPU preset builds it (flatten),
+/// fits a target that only the image's layout tells (the tiny network fits it with the mean
+/// pool too: this test guards the backbone's image path, not the choice of readout).
+#[test]
+fn transfuser_learns_where_things_are_in_the_image() {
+    let BackboneConfig::LatentTransFuser(mut tf) = tiny_transfuser() else {
+        unreachable!()
+    };
+    tf.image_anchors = (1, 4);
+    let net = NetConfig {
+        readout: Readout::Flatten,
+        ..tiny_config(
+            BackboneConfig::LatentTransFuser(tf),
+            tiny_conditionings()[3].1.clone(),
+        )
+    };
+    let data = bar_dataset(net.backbone.input(), 24, 5);
+    let variance = {
+        let t: Vec<f32> = (0..data.len())
+            .map(|i| {
+                data.read(i, &mut vec![0.0; net.backbone.input().len()])
+                    .unwrap()
+                    .target
+            })
+            .collect();
+        let m = t.iter().sum::<f32>() / t.len() as f32;
+        t.iter().map(|x| (x - m).powi(2)).sum::<f32>() / t.len() as f32
+    };
+    let mut trainer = Trainer::new(&net, config(80, 8, 2e-3)).unwrap();
+    trainer.fit(&data, None, &mut no_events).unwrap();
+    let after = evaluate_mse(trainer.model(), &data, 24).unwrap();
+    assert!(
+        f64::from(variance) > 0.2 && after < 0.05 * f64::from(variance),
+        "MSE {after} against the targets' variance {variance}"
+    );
+    assert_eq!(
+        NetConfig::transfuser_cpu(ConditioningConfig::caca()).readout,
+        Readout::Flatten
+    );
 }
 
 #[test]

@@ -139,6 +139,10 @@ pub struct TrainSettings {
     pub degenerate_weight: f32,
     /// A resumable checkpoint every this many steps (and at every epoch's end).
     pub checkpoint_every_steps: u64,
+    /// Photometric augmentation of the training images (brightness, contrast, colour cast;
+    /// drawn per sample and epoch from the seed).
+    #[serde(default)]
+    pub augment: bool,
 }
 
 /// The backbone of a model.
@@ -295,6 +299,12 @@ pub struct ClosedLoopSettings {
     /// drive: separates "cannot drive" from "cannot generalise".
     #[serde(default)]
     pub training_town_diagnostic: bool,
+    /// End a drive whose route completion has not grown for this long, seconds, as `stalled`
+    /// (default: never; the CARLA criteria alone, route timeout and 180 s blocked, end it).
+    /// The simulator's crash model stops the car where it hit and keeps it there, so a car
+    /// pressed against a wall would otherwise use the whole timeout without moving on.
+    #[serde(default)]
+    pub stall_time_s: Option<f64>,
 }
 
 /// The preset names.
@@ -343,6 +353,7 @@ impl PipelineConfig {
                     validation_fraction: 0.2,
                     degenerate_weight: 1.0,
                     checkpoint_every_steps: 2,
+                    augment: true,
                 },
                 models: both(Pilotnet, Caca).to_vec(),
                 closed_loop: ClosedLoopSettings {
@@ -350,6 +361,7 @@ impl PipelineConfig {
                     route_length_m: Some([40.0, 100.0]),
                     weathers: Some(vec!["overcast_dusk".into(), "clear_noon".into()]),
                     training_town_diagnostic: true,
+                    stall_time_s: Some(10.0),
                 },
                 data: DataSettings::default(),
                 feature_learning: FeatureLearningSettings {
@@ -364,7 +376,7 @@ impl PipelineConfig {
                 seed: 1,
                 simulate: SimulateSettings {
                     train_towns: towns(5),
-                    routes_per_town: 1,
+                    routes_per_town: 2,
                     seconds_per_route: 60.0,
                     test_town: "town10".into(),
                     test_seconds: 60.0,
@@ -385,13 +397,15 @@ impl PipelineConfig {
                     validation_fraction: 0.15,
                     degenerate_weight: 1.0,
                     checkpoint_every_steps: 25,
+                    augment: true,
                 },
                 models: [both(Pilotnet, Caca), both(Transfuser, Caca)].concat(),
                 closed_loop: ClosedLoopSettings {
-                    routes: 2,
+                    routes: 3,
                     route_length_m: Some([150.0, 300.0]),
                     weathers: None,
                     training_town_diagnostic: true,
+                    stall_time_s: Some(20.0),
                 },
                 data: DataSettings::default(),
                 feature_learning: FeatureLearningSettings::default(),
@@ -440,6 +454,7 @@ impl PipelineConfig {
                         validation_fraction: 0.15,
                         degenerate_weight: 1.0,
                         checkpoint_every_steps: 200,
+                        augment: true,
                     },
                     models,
                     closed_loop: ClosedLoopSettings {
@@ -447,6 +462,7 @@ impl PipelineConfig {
                         route_length_m: None,
                         weathers: None,
                         training_town_diagnostic: true,
+                        stall_time_s: None,
                     },
                     data: DataSettings::default(),
                     feature_learning: FeatureLearningSettings {
@@ -554,6 +570,11 @@ impl PipelineConfig {
             && !(lo > 0.0 && hi >= lo && hi.is_finite())
         {
             bail!("closed_loop.route_length_m must be [min, max] with 0 < min ≤ max");
+        }
+        if let Some(t) = c.stall_time_s
+            && !(t > 0.0 && t.is_finite())
+        {
+            bail!("closed_loop.stall_time_s must be positive");
         }
         if let Some(w) = &c.weathers {
             if w.is_empty() {

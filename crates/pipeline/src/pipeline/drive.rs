@@ -30,8 +30,9 @@ pub struct RouteResult {
     pub infraction_penalty: f64,
     /// RC × penalty, %.
     pub driving_score_pct: f64,
-    /// `completed`, `running` (the frame cap ended the drive) or the terminal infraction
-    /// (`route_timeout`, `route_deviation`, `agent_blocked`, …).
+    /// `completed`, `stalled` (no progress for `closed_loop.stall_time_s`), `running` (the
+    /// frame cap ended the drive) or the terminal infraction (`route_timeout`,
+    /// `route_deviation`, `agent_blocked`, …).
     pub status: String,
     /// Every infraction: (kind, x, y).
     pub infractions: Vec<(String, f64, f64)>,
@@ -52,6 +53,7 @@ impl RouteResult {
         match self.status.as_str() {
             "completed" => "completed".into(),
             "route_timeout" => "timed out".into(),
+            "stalled" => "stalled".into(),
             "running" => "cut short".into(),
             other => format!("failed: {}", other.replace('_', " ")),
         }
@@ -104,6 +106,9 @@ pub struct EvalPlan {
     pub route_length_m: Option<[f64; 2]>,
     /// One episode per (weather, seed).
     pub episodes: Vec<(String, u64)>,
+    /// End a drive whose route completion has not grown for this long, seconds, as `stalled`
+    /// (`None`: only the CARLA criteria end it).
+    pub stall_time_s: Option<f64>,
 }
 
 /// One drive's path for the map: route polyline and the ego's positions (world x, y).
@@ -179,6 +184,7 @@ pub fn run(
         .sum();
     let bar = progress_bar(total, "frames", format!("closed loop {label}"));
     let mut scores = Vec::new();
+    let mut stalled_routes = Vec::new();
     let mut traces = Vec::new();
     let mut files = Vec::new();
     let mut pixels = policy.map(|p| vec![0f32; p.model.config().backbone.input().len()]);
@@ -190,6 +196,7 @@ pub fn run(
         let mut config = config.clone();
         config.weather = Some(weather.clone());
         let max_frames = frames_for(&config, route.length_m());
+        let frame_period_ns = config.frame_period_ns;
         let mut sim = Simulation::new(world, route, config)?;
         let mut writer = if record && r == 0 {
             let tmp = dir.join("drive.mcap.tmp");
@@ -202,6 +209,11 @@ pub fn run(
             None
         };
         let mut cmd = 0.0;
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let stall_frames = plan
+            .stall_time_s
+            .map(|s| (s * 1e9 / frame_period_ns as f64).ceil() as usize);
+        let (mut best_rc, mut since_progress, mut stalled) = (0.0f64, 0usize, false);
         for _ in 0..max_frames {
             if INTERRUPTED.load(Ordering::Relaxed) {
                 bail!("interrupted");
@@ -212,6 +224,18 @@ pub fn run(
             };
             let Some(rec) = rec else { break };
             bar.inc(1);
+            if let Some(limit) = stall_frames {
+                let rc = sim.score().route_completion_pct;
+                if rc > best_rc + 1e-9 {
+                    (best_rc, since_progress) = (rc, 0);
+                } else {
+                    since_progress += 1;
+                }
+                if since_progress >= limit {
+                    stalled = true;
+                    break;
+                }
+            }
             if let Some(p) = rec.frame.world_from_vehicle {
                 trace.ego_xy.push([p.translation.x, p.translation.y]);
             }
@@ -252,7 +276,11 @@ pub fn run(
                 .with_context(|| format!("{}: cannot move into place", bag.display()))?;
             files.push(bag);
         }
-        scores.push((sim.score(), weather, seed));
+        let score = sim.score();
+        if stalled && score.status == RouteStatus::Running {
+            stalled_routes.push(scores.len());
+        }
+        scores.push((score, weather, seed));
         traces.push(trace);
     }
     bar.finish_and_clear();
@@ -261,7 +289,10 @@ pub fn run(
     let file = dir.join("traces.json");
     write_atomic(&file, serde_json::to_string(&traces)?.as_bytes())?;
     files.push(file);
-    let routes: Vec<RouteResult> = scores.iter().map(|(s, w, seed)| result_of(s, w, *seed)).collect();
+    let mut routes: Vec<RouteResult> = scores.iter().map(|(s, w, seed)| result_of(s, w, *seed)).collect();
+    for i in stalled_routes {
+        routes[i].status = "stalled".into();
+    }
     let mut per_weather: Vec<WeatherScore> = Vec::new();
     for (weather, _) in &plan.episodes {
         let of: Vec<&RouteResult> = routes.iter().filter(|r| r.weather == *weather).collect();

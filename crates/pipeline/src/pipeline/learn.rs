@@ -131,7 +131,11 @@ pub fn train(
 ) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
     let net = spec.net_config();
     let shape = net.backbone.input();
-    let (mut train_set, mut val_set) = (ByteSamples::new(shape), ByteSamples::new(shape));
+    let mut train_set = ByteSamples::new(shape);
+    if settings.augment {
+        train_set = train_set.with_augmentation(seed);
+    }
+    let mut val_set = ByteSamples::new(shape);
     let (mut skipped, mut degenerate, mut perturbed_frames) = (0, 0, 0);
     // An SSIL target of frame i is shaped by the commands of frames i + lead − k … i + lead; a
     // SIL model leaves out the same frames as its SSIL twin (k = 1), so both learn from the

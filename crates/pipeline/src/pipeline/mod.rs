@@ -554,6 +554,7 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
         routes: c.routes,
         route_length_m: c.route_length_m,
         episodes: weathers.into_iter().zip(cfg.seed..).collect(),
+        stall_time_s: c.stall_time_s,
     };
     let diagnostic = match (c.training_town_diagnostic, cfg.simulate.train_towns.first()) {
         (true, Some(town)) => {
@@ -563,6 +564,7 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
                 routes: c.routes,
                 route_length_m: c.route_length_m,
                 episodes: vec![(world.weather().name.to_owned(), cfg.seed)],
+                stall_time_s: c.stall_time_s,
             })
         }
         _ => None,

@@ -353,11 +353,68 @@ pub fn fit_to(image: RgbImage, shape: ImageShape) -> RgbImage {
 }
 
 /// Training or evaluation samples: pixels at the network's input size and their labels.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ByteSamples {
     shape: ImageShape,
     pixels: Vec<u8>,
     labels: Vec<Labels>,
+    /// Photometric augmentation of every read, seeded (training sets only).
+    augment: Option<u64>,
+    /// The epoch being read ([`SampleSource::start_epoch`]).
+    epoch: std::sync::atomic::AtomicUsize,
+}
+
+/// One image's photometric augmentation: brightness, contrast and per-channel gains, as the
+/// weather and the camera's exposure change them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Photometric {
+    /// Multiplies every channel: 0.55–1.45.
+    pub brightness: f32,
+    /// Stretches about mid-grey: 0.7–1.3.
+    pub contrast: f32,
+    /// Per-channel gain (colour cast): 0.85–1.15 each.
+    pub gains: [f32; 3],
+}
+
+impl Photometric {
+    /// The augmentation of sample `index` in `epoch` under `seed` (a counter-based hash, so
+    /// the result does not depend on the order of reads).
+    #[must_use]
+    pub fn draw(seed: u64, index: usize, epoch: usize) -> Self {
+        let mut state = seed
+            ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (epoch as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+        let mut uniform = || {
+            // splitmix64
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            #[allow(clippy::cast_possible_truncation)]
+            let u = ((z >> 40) as f32) / ((1u64 << 24) as f32);
+            u
+        };
+        let mut between = |lo: f32, hi: f32| lo + (hi - lo) * uniform();
+        Self {
+            brightness: between(0.55, 1.45),
+            contrast: between(0.7, 1.3),
+            gains: [between(0.85, 1.15), between(0.85, 1.15), between(0.85, 1.15)],
+        }
+    }
+
+    /// Like [`normalise_into`], with this augmentation applied to the `[0, 1]` intensities
+    /// (clamped) first.
+    pub fn normalise_into(&self, rgb: &[u8], dst: &mut [f32]) {
+        let plane = rgb.len() / 3;
+        for (p, px) in rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                let x = f32::from(px[c]) / 255.0;
+                let y = ((x * self.brightness * self.gains[c] - 0.5) * self.contrast + 0.5).clamp(0.0, 1.0);
+                dst[c * plane + p] = y * 2.0 - 1.0;
+            }
+        }
+    }
 }
 
 impl ByteSamples {
@@ -368,7 +425,17 @@ impl ByteSamples {
             shape,
             pixels: Vec::new(),
             labels: Vec::new(),
+            augment: None,
+            epoch: std::sync::atomic::AtomicUsize::new(0),
         }
+    }
+
+    /// Every read applies a [`Photometric`] augmentation drawn from `seed`, the sample and the
+    /// epoch.
+    #[must_use]
+    pub fn with_augmentation(mut self, seed: u64) -> Self {
+        self.augment = Some(seed);
+        self
     }
 
     /// Appends frame `i` of `table` (resized when needed) with `labels`.
@@ -420,8 +487,19 @@ impl SampleSource for ByteSamples {
                 index,
                 reason: "out of range".into(),
             })?;
-        normalise_into(&self.pixels[index * n..(index + 1) * n], image);
+        let rgb = &self.pixels[index * n..(index + 1) * n];
+        match self.augment {
+            Some(seed) => {
+                let epoch = self.epoch.load(std::sync::atomic::Ordering::Relaxed);
+                Photometric::draw(seed, index, epoch).normalise_into(rgb, image);
+            }
+            None => normalise_into(rgb, image),
+        }
         Ok(labels)
+    }
+
+    fn start_epoch(&self, epoch: usize) {
+        self.epoch.store(epoch, std::sync::atomic::Ordering::Relaxed);
     }
 }
 
@@ -434,6 +512,45 @@ pub fn instruction_name(index: usize) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn photometric_augmentation_is_deterministic_varies_by_epoch_and_stays_in_range() {
+        let a = Photometric::draw(7, 3, 0);
+        assert_eq!(a, Photometric::draw(7, 3, 0));
+        assert_ne!(a, Photometric::draw(7, 3, 1), "another epoch, another draw");
+        assert_ne!(a, Photometric::draw(7, 4, 0), "another sample, another draw");
+        for i in 0..200 {
+            let p = Photometric::draw(1, i, i % 7);
+            assert!((0.55..=1.45).contains(&p.brightness) && (0.7..=1.3).contains(&p.contrast));
+            assert!(p.gains.iter().all(|g| (0.85..=1.15).contains(g)));
+        }
+        // The identity transform reproduces the plain normalisation; any other stays in [-1, 1].
+        let rgb = [0u8, 64, 128, 191, 255, 10];
+        let (mut plain, mut same, mut aug) = ([0f32; 6], [0f32; 6], [0f32; 6]);
+        normalise_into(&rgb, &mut plain);
+        let id = Photometric {
+            brightness: 1.0,
+            contrast: 1.0,
+            gains: [1.0; 3],
+        };
+        id.normalise_into(&rgb, &mut same);
+        for (x, y) in plain.iter().zip(&same) {
+            assert!((x - y).abs() < 1e-6);
+        }
+        Photometric {
+            brightness: 1.45,
+            contrast: 1.3,
+            gains: [1.15, 0.85, 1.0],
+        }
+        .normalise_into(&rgb, &mut aug);
+        assert!(aug.iter().all(|v| (-1.0..=1.0).contains(v)));
+        // Channel-major: [r0, r1, g0, g1, b0, b1]. Pixel 1's green (255 × 1.45 × 0.85)
+        // saturates at white, pixel 0's red (0) stays black.
+        assert!(
+            (aug[3] - 1.0).abs() < 1e-6 && (aug[0] + 1.0).abs() < 1e-6,
+            "{aug:?}"
+        );
+    }
 
     #[test]
     fn wide_images_are_centre_cropped_to_the_network_aspect_before_resizing() {
