@@ -683,16 +683,14 @@ mod tests {
             d.redo_reason.as_deref(),
             Some("code changed (crates/driving-sim)")
         );
-        // A training keyed by other code that changed only the simulator is redone too (its
-        // kind's code includes what is upstream of it)...
+        // A training is redone when only the simulator changed: its kind's code includes the
+        // code of every kind upstream of it, the simulation's among them.
         let r = runner(&out, "v2");
         r.run("train/m", &1, &[], body).expect("train");
         let d = runner(&out, "v3")
             .run("train/m", &1, &[], body)
             .expect("train again");
         assert!(!d.cached);
-        // ...but an open loop does not read the simulator's crate directly or upstream? It
-        // does: every kind downstream of the simulation includes it.
         assert!(d.redo_reason.is_some_and(|w| w.contains("crates/driving-sim")));
         // A manifest of the old scheme (no fingerprint recorded) is redone, not reused.
         let old = r#"{"stage":"labels/x","key":"abc","outputs":[],"summary":null}"#;
