@@ -675,6 +675,20 @@ fn findings(r: &Report) -> Vec<String> {
             m.spec.network_name(),
             dds.map_or("n/a".into(), |d| format!("{d:+.1}"))
         ));
+        if let (Some(a), Some(b)) = (&ss.closed_loop_training_town, &m.closed_loop_training_town) {
+            let d = a.driving_score_pct - b.driving_score_pct;
+            if d.abs() > 10.0 {
+                out.push(format!(
+                    "{}: in the training-town diagnostic ({}) SSIL drives {:.1} points {} than SIL (DS {:.1} against {:.1}).",
+                    m.spec.network_name(),
+                    a.town,
+                    d.abs(),
+                    if d < 0.0 { "worse" } else { "better" },
+                    a.driving_score_pct,
+                    b.driving_score_pct
+                ));
+            }
+        }
     }
     for m in &r.models {
         let base = m.open_loop.instruction_mean_baseline_mse_rad2;
