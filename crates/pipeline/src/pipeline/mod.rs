@@ -237,35 +237,19 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         );
 
         let (closed, closed_training_town) = match &data.plans {
-            Some((test_plan, diagnostic)) => {
+            Some(plans) => {
                 let record = !recorded_mcap && spec.supervision == Supervision::Ssil;
                 recorded_mcap |= record;
-                let vehicle = &data.vehicle.name;
-                let test = drive::stage(
+                let (test, diag) = closed_loops(
                     runner,
                     &spec.name(),
                     Some(&policy),
                     &model_hash,
-                    test_plan,
-                    vehicle,
+                    plans,
+                    &data.vehicle.name,
                     record,
                 )?;
-                let diag = match diagnostic {
-                    Some(plan) => Some(
-                        drive::stage(
-                            runner,
-                            &format!("{}-in-{}", spec.name(), stem(&plan.town)),
-                            Some(&policy),
-                            &model_hash,
-                            plan,
-                            vehicle,
-                            false,
-                        )?
-                        .summary,
-                    ),
-                    None => None,
-                };
-                (Some(test.summary), diag)
+                (Some(test), diag)
             }
             None => (None, None),
         };
@@ -280,25 +264,9 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         });
     }
     let (expert, expert_training_town) = match &data.plans {
-        Some((test_plan, diagnostic)) => {
-            let vehicle = &data.vehicle.name;
-            let test = drive::stage(runner, "expert", None, &[], test_plan, vehicle, false)?;
-            let diag = match diagnostic {
-                Some(plan) => Some(
-                    drive::stage(
-                        runner,
-                        &format!("expert-in-{}", stem(&plan.town)),
-                        None,
-                        &[],
-                        plan,
-                        vehicle,
-                        false,
-                    )?
-                    .summary,
-                ),
-                None => None,
-            };
-            (Some(test.summary), diag)
+        Some(plans) => {
+            let (test, diag) = closed_loops(runner, "expert", None, &[], plans, &data.vehicle.name, false)?;
+            (Some(test), diag)
         }
         None => (None, None),
     };
@@ -538,6 +506,36 @@ fn stem(s: &str) -> String {
     Path::new(s)
         .file_stem()
         .map_or_else(|| s.to_owned(), |x| x.to_string_lossy().into_owned())
+}
+
+/// The closed-loop stages of one policy (`None`: the expert): the test town's plan, recorded as
+/// MCAP when `record`, and the training-town diagnostic's (`<label>-in-<town>`) when there is one.
+fn closed_loops(
+    runner: &Runner,
+    label: &str,
+    policy: Option<&Policy>,
+    model_hash: &[String],
+    (test_plan, diagnostic): &(EvalPlan, Option<EvalPlan>),
+    vehicle: &str,
+    record: bool,
+) -> anyhow::Result<(drive::ClosedLoopSummary, Option<drive::ClosedLoopSummary>)> {
+    let test = drive::stage(runner, label, policy, model_hash, test_plan, vehicle, record)?;
+    let diag = match diagnostic {
+        Some(plan) => Some(
+            drive::stage(
+                runner,
+                &format!("{label}-in-{}", stem(&plan.town)),
+                policy,
+                model_hash,
+                plan,
+                vehicle,
+                false,
+            )?
+            .summary,
+        ),
+        None => None,
+    };
+    Ok((test.summary, diag))
 }
 
 /// The closed loop's plans: the test town in each weather (each with its episode seed), and the
