@@ -38,12 +38,18 @@
 //! car: an odometry glitch), and `|l_wb κ| > 1` is clamped and flagged `Clamped` (still usable,
 //! but suspicious). No label is NaN; non-finite input is an error.
 //!
+//! # Views away from the recorded pose
+//! [`view_label`] labels a camera view shifted and turned off the recorded pose (PilotNet's
+//! augmentation) from the trajectory alone: the pure-pursuit arc from the view to the recorded
+//! path a look-ahead ahead ([`lookahead_points`]); see `docs/labels.md`.
+//!
 //! What this crate does not do: no IO, no odometry, no dataset formats, no printing.
 
 mod geometry;
 mod kinematics;
 mod label;
 mod pid;
+mod recovery;
 mod vehicle;
 
 pub use geometry::{
@@ -53,4 +59,5 @@ pub use geometry::{
 pub use kinematics::{Kinematics, kinematics};
 pub use label::{AckermannConfig, Label, LabelError, LabelStatus, ackermann_labels};
 pub use pid::{AimPoint, PidConfig, PidController, pid_labels};
+pub use recovery::{Lookahead, ViewOffset, lookahead_points, pursuit_curvature, view_label};
 pub use vehicle::{SteeringOutput, VehicleParams};

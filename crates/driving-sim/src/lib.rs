@@ -60,8 +60,10 @@ mod terrain;
 pub mod town;
 mod traffic;
 pub mod vehicle;
+pub mod views;
 mod world;
 
+pub use ackermann_geometry::ViewOffset;
 pub use appearance::{Palette, Rgb, Weather};
 pub use camera::CameraConfig;
 pub use closed_loop::{Policy, drive, drive_expert, evaluate};
@@ -77,4 +79,5 @@ pub use simulation::{Record, SimConfig, Simulation};
 pub use surface::SurfaceKind;
 pub use town::{Split, TownSpec};
 pub use vehicle::{VehicleBody, VehicleConfig, VehicleState};
+pub use views::{ShiftedView, ViewAugmentation};
 pub use world::World;

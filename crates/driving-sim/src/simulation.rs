@@ -17,7 +17,7 @@ use crate::criteria::{CriteriaConfig, RouteMonitor};
 use crate::expert::{ExpertCommand, ExpertConfig, curve_speed_mps, expert_accel, pure_pursuit_wheel_angle};
 use crate::lidar::{LidarConfig, LidarView, Sweep};
 use crate::noise::{gaussian, hash3};
-use crate::polyline::{V2, unit_from_yaw};
+use crate::polyline::{V2, right_of, unit_from_yaw};
 use crate::road_graph::{LaneId, NodeId};
 use crate::route::Route;
 use crate::scene::Scene;
@@ -26,6 +26,7 @@ use crate::traffic::{Actor, Junctions, Obstacle, Traffic, lane_start_free};
 use crate::vehicle::{
     VehicleConfig, VehicleState, steering_wheel_angle_rad, step_vehicle, world_from_vehicle_ssil,
 };
+use crate::views::{ShiftedView, ViewAugmentation};
 use crate::world::{Stream, World};
 
 /// Everything about a simulation run besides the world and the route.
@@ -49,6 +50,8 @@ pub struct SimConfig {
     pub traffic_vehicles: Option<usize>,
     /// A weather name of [`Weather::NAMES`]; `None`: drawn from the town's list by the seed.
     pub weather: Option<String>,
+    /// Extra camera views off the recorded pose (needs the camera); `None`: none.
+    pub views: Option<ViewAugmentation>,
 }
 
 impl SimConfig {
@@ -66,6 +69,7 @@ impl SimConfig {
             physics_steps_per_frame: 5,
             traffic_vehicles: None,
             weather: None,
+            views: None,
         }
     }
 
@@ -75,6 +79,7 @@ impl SimConfig {
     pub fn without_sensors(mut self) -> Self {
         self.lidar = None;
         self.camera = None;
+        self.views = None;
         self
     }
 
@@ -89,6 +94,12 @@ impl SimConfig {
         }
         if let Some(c) = &self.camera {
             c.validate()?;
+        }
+        if let Some(v) = &self.views {
+            if self.camera.is_none() {
+                return Err(SimError::config("views", "extra views need the camera"));
+            }
+            v.validate()?;
         }
         if !(1_000_000..=1_000_000_000).contains(&self.frame_period_ns) {
             return Err(SimError::config(
@@ -125,6 +136,8 @@ pub struct Record {
     pub route_completion_pct: f64,
     /// Infractions registered during the interval ending at this frame.
     pub new_infractions: Vec<Infraction>,
+    /// Extra views off the recorded pose ([`SimConfig::views`]; empty on most frames).
+    pub views: Vec<ShiftedView>,
 }
 
 /// A junction grant the ego holds: node, connector and the route station where it ends.
@@ -528,6 +541,70 @@ impl<'w> Simulation<'w> {
         self.frame_index += 1;
     }
 
+    fn render_view<'a>(&'a self, camera: &CameraConfig, noise_seed: u64) -> RenderView<'a> {
+        RenderView {
+            scene: &self.scene,
+            surface: &self.world.surface,
+            terrain: &self.world.terrain,
+            palette: &self.world.palette,
+            weather: &self.weather,
+            noise_seed,
+            exposure: (1.0 + camera.exposure_jitter * self.exposure_drift).max(0.2),
+        }
+    }
+
+    /// This frame's extra views ([`SimConfig::views`]): each rendered from the offset pose,
+    /// with the expert's command from there.
+    fn shifted_views(&self, noise_seed: u64) -> Vec<ShiftedView> {
+        let (Some(aug), Some(camera)) = (&self.config.views, &self.config.camera) else {
+            return Vec::new();
+        };
+        let offsets = aug.offsets(self.world.seed, self.frame_index);
+        offsets
+            .into_iter()
+            .enumerate()
+            .map(|(j, offset)| {
+                let mut state = self.state;
+                let fwd = unit_from_yaw(state.yaw_rad);
+                let shifted = V2::new(state.x_m, state.y_m) + right_of(fwd) * offset.right_m;
+                state.x_m = shifted.x;
+                state.y_m = shifted.y;
+                state.yaw_rad -= offset.yaw_right_rad;
+                let world_from_vehicle = world_from_vehicle_ssil(
+                    &self.world.terrain,
+                    state.x_m,
+                    state.y_m,
+                    state.yaw_rad,
+                    self.config.vehicle.params.wheelbase_m,
+                );
+                let seed = hash3(noise_seed, 0x7669_6577, j as u64);
+                let image = render(
+                    &self.render_view(camera, seed),
+                    camera,
+                    &(world_from_vehicle * camera.vehicle_from_camera),
+                    self.time,
+                );
+                let wheel = pure_pursuit_wheel_angle(
+                    &self.config.expert,
+                    &self.config.vehicle,
+                    &state,
+                    &self.route,
+                    self.progress_m,
+                );
+                ShiftedView {
+                    offset,
+                    camera: image,
+                    expert: ExpertCommand {
+                        steering_wheel_angle_rad: self.config.vehicle.params.steering_from_wheel_angle(wheel),
+                        wheel_angle_rad: wheel,
+                        target_speed_mps: self.label.target_speed_mps,
+                    },
+                    world_from_vehicle,
+                }
+            })
+            .collect()
+    }
+
     fn record(&mut self, sweep: Sweep, noise_seed: u64, applied: f64) -> Result<Record, SimError> {
         let world_from_vehicle = self.world_from_vehicle();
         let lidar = match &self.config.lidar {
@@ -537,16 +614,12 @@ impl<'w> Simulation<'w> {
         // Exposure drifts as an AR(1) process around 1.
         self.exposure_drift = 0.9 * self.exposure_drift + 0.44 * gaussian(hash3(noise_seed, 0xE, 0));
         let camera = self.config.camera.as_ref().map(|c| {
-            let view = RenderView {
-                scene: &self.scene,
-                surface: &self.world.surface,
-                terrain: &self.world.terrain,
-                palette: &self.world.palette,
-                weather: &self.weather,
-                noise_seed,
-                exposure: (1.0 + c.exposure_jitter * self.exposure_drift).max(0.2),
-            };
-            render(&view, c, &(world_from_vehicle * c.vehicle_from_camera), self.time)
+            render(
+                &self.render_view(c, noise_seed),
+                c,
+                &(world_from_vehicle * c.vehicle_from_camera),
+                self.time,
+            )
         });
         // The expert's label at this instant.
         let wheel = pure_pursuit_wheel_angle(
@@ -570,6 +643,7 @@ impl<'w> Simulation<'w> {
             wheel_angle_rad: wheel,
             target_speed_mps: target,
         };
+        let views = self.shifted_views(noise_seed);
         let instruction: Instruction = self.route.instruction_at(front_m);
         let score = self.monitor.score(&self.route);
         let new_infractions: Vec<Infraction> = score
@@ -596,6 +670,7 @@ impl<'w> Simulation<'w> {
             route_station_m: self.progress_m,
             route_completion_pct: self.monitor.completion_pct(&self.route),
             new_infractions,
+            views,
         })
     }
 }
@@ -734,5 +809,57 @@ mod tests {
             assert_eq!(times.len(), 250);
             assert!((times[0] + 0.1 - 0.1 / 250.0).abs() < 1e-6 && times[249].abs() < 1e-6);
         }
+    }
+}
+
+#[cfg(test)]
+mod view_tests {
+    use super::*;
+    use crate::town::TownSpec;
+
+    /// On a straight first lane, a view shifted right and not turned sees the lane moved left
+    /// and gets a command to steer left of the recorded one; a left shift the opposite.
+    #[test]
+    fn shifted_views_are_rendered_off_the_pose_and_labelled_back_towards_the_path() {
+        let spec = TownSpec::builtin("town10").expect("spec");
+        let world = World::new(&spec, 3).expect("world");
+        let route = (0..200)
+            .map(|i| world.sample_route(i, 150.0, 600.0).expect("route"))
+            .find(|r| world.graph.lanes[r.lanes()[0]].length_m() > 60.0)
+            .expect("a route with a long first lane");
+        let mut config = SimConfig::default_q7();
+        config.lidar = None;
+        config.camera = Some(CameraConfig::front_4_to_1(64));
+        config.traffic_vehicles = Some(0);
+        config.views = Some(ViewAugmentation {
+            views_per_frame: 2,
+            max_yaw_rad: 0.0,
+            ..ViewAugmentation::default()
+        });
+        let mut sim = Simulation::new(&world, route, config).expect("sim");
+        let mut checked = 0;
+        for _ in 0..30 {
+            let rec = sim.step().expect("step").expect("frame");
+            let base = rec.frame.camera.as_ref().expect("camera");
+            if sim.frame_index % 2 == 1 {
+                assert!(rec.views.is_empty());
+            }
+            for v in &rec.views {
+                let cmd = rec.expert.steering_wheel_angle_rad;
+                let delta = v.expert.steering_wheel_angle_rad - cmd;
+                assert!(
+                    delta * v.offset.right_m < -0.01,
+                    "{:?}: {cmd} → {}",
+                    v.offset,
+                    v.expert.steering_wheel_angle_rad
+                );
+                assert_ne!(v.camera.image, base.image);
+                let moved = v.world_from_vehicle.translation.vector
+                    - rec.frame.world_from_vehicle.expect("pose").translation.vector;
+                assert!((moved.norm() - v.offset.right_m.abs()).abs() < 0.05, "{moved:?}");
+                checked += 1;
+            }
+        }
+        assert!(checked >= 20, "{checked}");
     }
 }
