@@ -445,6 +445,50 @@ impl TownSpec {
         Ok(out)
     }
 
+    /// A built-in town by name, or a procedural variant of one: `town01-v3` is `town01`'s
+    /// layout kind, road, terrain and object rules with a new layout seed (another road network
+    /// and other objects, as MetaDrive varies its maps) and the palette of another built-in town
+    /// of the same split, cycling with the variant number. A variant of a training town never
+    /// takes the test town's palette.
+    ///
+    /// # Errors
+    /// [`SimError::UnknownTown`] when the base is not a built-in town.
+    pub fn builtin_or_variant(name: &str) -> Result<Self, SimError> {
+        let Some((base, n)) = name
+            .rsplit_once("-v")
+            .and_then(|(b, n)| Some((b, n.parse::<u64>().ok().filter(|n| *n > 0)?)))
+        else {
+            return Self::builtin(name);
+        };
+        let mut spec = Self::builtin(base)?;
+        spec.name = name.to_owned();
+        spec.description = format!("variant {n} of {base}: {}", spec.description);
+        spec.layout_seed = Some(crate::noise::hash3(spec.layout_seed.unwrap_or(0), 0x7661_7269, n));
+        let mut palettes: Vec<String> = Vec::new();
+        for other in Self::builtin_split(spec.split)? {
+            if !palettes.contains(&other.appearance.palette) {
+                palettes.push(other.appearance.palette.clone());
+            }
+        }
+        let own = palettes
+            .iter()
+            .position(|p| *p == spec.appearance.palette)
+            .unwrap_or(0);
+        #[allow(clippy::cast_possible_truncation)] // an index into a short list
+        let pick = (own + n as usize) % palettes.len().max(1);
+        if let Some(p) = palettes.get(pick) {
+            spec.appearance.palette.clone_from(p);
+        }
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Whether `name` is a built-in town or a variant of one ([`TownSpec::builtin_or_variant`]).
+    #[must_use]
+    pub fn is_builtin_or_variant(name: &str) -> bool {
+        Self::builtin_or_variant(name).is_ok()
+    }
+
     /// The half width of the paved road (lanes and shoulders), metres.
     #[must_use]
     pub fn road_half_width_m(&self) -> f64 {
@@ -631,6 +675,38 @@ impl TownSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_variant_is_another_layout_of_the_same_kind_in_a_palette_of_its_split() {
+        let base = TownSpec::builtin("town01").expect("town01");
+        let v1 = TownSpec::builtin_or_variant("town01-v1").expect("variant");
+        assert_eq!(v1, TownSpec::builtin_or_variant("town01-v1").expect("again"));
+        assert_eq!(v1.name, "town01-v1");
+        assert_eq!(v1.split, Split::Train);
+        assert_eq!(v1.layout, base.layout);
+        assert_ne!(v1.layout_seed, base.layout_seed);
+        assert_ne!(v1.appearance.palette, base.appearance.palette);
+        let test = TownSpec::builtin("town10").expect("town10");
+        for n in 1..=8 {
+            let v = TownSpec::builtin_or_variant(&format!("town03-v{n}")).expect("variant");
+            assert_ne!(
+                v.appearance.palette, test.appearance.palette,
+                "the test palette stays held out"
+            );
+        }
+        let a = crate::World::new(&base, 1).expect("world");
+        let b = crate::World::new(&v1, 1).expect("world");
+        assert_ne!(a.graph.nodes.len() + a.objects.len(), 0);
+        assert!(
+            a.objects.len() != b.objects.len()
+                || a.objects.first().map(|o| o.centre_m) != b.objects.first().map(|o| o.centre_m),
+            "another layout"
+        );
+        assert_eq!(TownSpec::builtin_or_variant("town01").expect("plain"), base);
+        for bad in ["town01-v0", "town01-vx", "nowhere-v2"] {
+            assert!(TownSpec::builtin_or_variant(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn builtin_towns_parse_and_validate() {

@@ -33,8 +33,24 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot move into place", path.display()))
 }
 
+/// The bars of every stage running at once (the pipeline runs several with `--jobs`).
+pub fn progress() -> &'static indicatif::MultiProgress {
+    static BARS: std::sync::OnceLock<indicatif::MultiProgress> = std::sync::OnceLock::new();
+    BARS.get_or_init(indicatif::MultiProgress::new)
+}
+
+/// Prints a line on stderr above the progress bars.
+pub fn say_line(line: &str) {
+    progress().suspend(|| {
+        #[allow(clippy::print_stderr)]
+        {
+            eprintln!("{line}");
+        }
+    });
+}
+
 /// The progress bar of long commands: `{prefix} [bar] pos/len unit, rate, eta` on stderr
-/// (hidden when stderr is not a terminal).
+/// (hidden when stderr is not a terminal), drawn with the others running at once.
 pub fn progress_bar(len: usize, unit: &str, prefix: String) -> indicatif::ProgressBar {
     let template = format!("{{prefix}} [{{bar:40}}] {{pos}}/{{len}} {unit}, {{per_sec}}, eta {{eta}}");
     let bar = indicatif::ProgressBar::new(len as u64).with_style(
@@ -42,5 +58,5 @@ pub fn progress_bar(len: usize, unit: &str, prefix: String) -> indicatif::Progre
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.set_prefix(prefix);
-    bar
+    progress().add(bar)
 }

@@ -43,9 +43,30 @@ pub struct SimulateArgs {
     /// `<town>-s<seed>-r<route>.perturbation.json` beside the bag.
     #[arg(long)]
     pub perturb: bool,
+    /// Extra camera views per augmented frame, rendered off the recorded pose (0.3–1.0 m
+    /// left or right, up to ±6° of yaw), each with the expert's command from there; view `j` of
+    /// every augmented frame goes into `<town>-s<seed>-r<route>.view<j>.mcap` and
+    /// `<…>.views.json` lists their frames and offsets. 0: none.
+    #[arg(long, default_value_t = 0)]
+    #[serde(skip_serializing_if = "is_zero")]
+    pub views: usize,
+    /// Every this many frames gets the extra views.
+    #[arg(long, default_value_t = 2)]
+    #[serde(skip_serializing_if = "is_two")]
+    pub view_every: usize,
     /// Output folder for `<town>-s<seed>-r<route>.mcap` and `simulate.json`.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's signature
+const fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's signature
+const fn is_two(n: &usize) -> bool {
+    *n == 2
 }
 
 /// What one simulated route produced.
@@ -70,6 +91,23 @@ pub struct RunSummary {
     /// Frames recorded inside a perturbation pulse.
     #[serde(default)]
     pub perturbed_frames: usize,
+    /// `<bag stem>.views.json` when the drive has extra views ([`ViewsFile`]).
+    #[serde(default)]
+    pub views: Option<PathBuf>,
+}
+
+/// `<bag stem>.views.json`: the extra views of a drive. Bag `bags[j]` holds view `j` of every
+/// augmented frame, as camera-only frames at the recorded frame's time with the expert's
+/// command from the view's pose; `frames[n]` is the recorded frame of the bags' `n`-th frame
+/// and `offsets[j][n]` its view's offset.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ViewsFile {
+    /// The view bags (file names beside this file).
+    pub bags: Vec<String>,
+    /// The recorded frame (index in the drive's bag) of each view frame.
+    pub frames: Vec<usize>,
+    /// Per bag, per view frame: `[right_m, yaw_right_rad]` (positive = right, clockwise).
+    pub offsets: Vec<Vec<[f64; 2]>>,
 }
 
 /// `<bag stem>.perturbation.json`: the pulses of a perturbed drive and the frames inside them.
@@ -84,16 +122,20 @@ pub struct PerturbationFile {
     pub perturbed_frames: Vec<usize>,
 }
 
+/// The town of `--town`: a built-in name, a variant of one (`town01-v3`, see
+/// [`TownSpec::builtin_or_variant`]) or a TOML spec file.
+///
+/// # Errors
+/// When it is none of these, or the file is unreadable or invalid.
 pub fn town_spec(town: &str) -> anyhow::Result<TownSpec> {
-    if TownSpec::BUILTIN_NAMES.contains(&town) {
-        return Ok(TownSpec::builtin(town)?);
-    }
     let path = Path::new(town);
     if !path.is_file() {
-        bail!(
-            "--town {town}: neither a built-in town ({}) nor a file",
-            TownSpec::BUILTIN_NAMES.join(", ")
-        );
+        return TownSpec::builtin_or_variant(town).with_context(|| {
+            format!(
+                "--town {town}: neither a built-in town ({}), a variant of one (`town01-v3`), nor a file",
+                TownSpec::BUILTIN_NAMES.join(", ")
+            )
+        });
     }
     TownSpec::from_toml(&read_text(path)?).with_context(|| path.display().to_string())
 }
@@ -126,6 +168,13 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
     let mut config = SimConfig::default_q7();
     config.vehicle = sim_vehicle(&args.vehicle)?;
     config.lidar = lidar.map(|l| l.with_columns(args.lidar_columns));
+    if args.views > 0 {
+        config.views = Some(driving_sim::ViewAugmentation {
+            views_per_frame: args.views,
+            every_frames: args.view_every.max(1),
+            ..driving_sim::ViewAugmentation::default()
+        });
+    }
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // minutes → frames, bounded below
     let max_frames = (args.minutes.max(0.0) * 60e9 / config.frame_period_ns as f64) as usize;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
@@ -159,6 +208,32 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
         // Encoding and compressing frame n overlaps with simulating frame n + 1.
         let mut writer = BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?;
+        let view_bags: Vec<PathBuf> = (0..args.views)
+            .map(|j| args.out.join(format!("{name}-s{}-r{r}.view{j}.mcap", args.seed)))
+            .collect();
+        let mut view_writers = view_bags
+            .iter()
+            .map(|b| {
+                let tmp = b.with_extension("mcap.tmp");
+                let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
+                Ok((
+                    tmp,
+                    BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?,
+                ))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let mut views = ViewsFile {
+            bags: view_bags
+                .iter()
+                .map(|b| {
+                    b.file_name()
+                        .map(|f| f.to_string_lossy().into_owned())
+                        .unwrap_or_default()
+                })
+                .collect(),
+            frames: Vec::new(),
+            offsets: vec![Vec::new(); args.views],
+        };
         let mut sim = Simulation::new(&world, route, config.clone())?;
         let bar = progress_bar(max_frames, "frames", format!("simulate route {r}"));
         let mut frames = 0;
@@ -184,6 +259,31 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
                 steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
                 wheel_angle_rad: rec.expert.wheel_angle_rad,
             };
+            if !rec.views.is_empty() {
+                views.frames.push(frames);
+                for ((v, (vtmp, w)), offsets) in rec
+                    .views
+                    .into_iter()
+                    .zip(&mut view_writers)
+                    .zip(&mut views.offsets)
+                {
+                    offsets.push([v.offset.right_m, v.offset.yaw_right_rad]);
+                    let frame = dataset::Frame {
+                        timestamp: rec.frame.timestamp,
+                        camera: Some(v.camera),
+                        instruction: rec.frame.instruction,
+                        speed_mps: rec.frame.speed_mps,
+                        world_from_vehicle: Some(v.world_from_vehicle),
+                        ..dataset::Frame::default()
+                    };
+                    let label = ExpertLabel {
+                        steering_wheel_angle_rad: v.expert.steering_wheel_angle_rad,
+                        wheel_angle_rad: v.expert.wheel_angle_rad,
+                    };
+                    w.write_frame(frame, Some(label))
+                        .with_context(|| format!("{}: cannot write", vtmp.display()))?;
+                }
+            }
             writer
                 .write_frame(rec.frame, Some(label))
                 .with_context(|| format!("{}: cannot write", tmp.display()))?;
@@ -197,6 +297,22 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
         drop(sink);
         std::fs::rename(&tmp, &bag).with_context(|| format!("{}: cannot move into place", bag.display()))?;
+        for ((vtmp, w), vbag) in view_writers.into_iter().zip(&view_bags) {
+            let mut sink = w
+                .finish()
+                .with_context(|| format!("{}: cannot write", vtmp.display()))?;
+            std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", vtmp.display()))?;
+            drop(sink);
+            std::fs::rename(&vtmp, vbag)
+                .with_context(|| format!("{}: cannot move into place", vbag.display()))?;
+        }
+        let views = if args.views > 0 {
+            let file = bag.with_extension("views.json");
+            write_atomic(&file, serde_json::to_string(&views)?.as_bytes())?;
+            Some(file)
+        } else {
+            None
+        };
         let perturbation = match &pulses {
             Some(p) => {
                 let file = bag.with_extension("perturbation.json");
@@ -224,6 +340,7 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
             weather,
             perturbation,
             perturbed_frames: perturbed.len(),
+            views,
         });
     }
     write_atomic(

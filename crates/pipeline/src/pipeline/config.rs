@@ -44,7 +44,8 @@ pub struct PipelineConfig {
 pub struct FeatureLearningSettings {
     /// Whether to run it.
     pub enabled: bool,
-    /// Town of the small labelled set (a training town).
+    /// Town of the small labelled set: not a training town of the large set (default `town05-v1`,
+    /// a procedural variant of town05 with its own layout and palette).
     pub town: String,
     /// Seconds of the small labelled drive.
     pub seconds: f64,
@@ -59,7 +60,7 @@ impl Default for FeatureLearningSettings {
     fn default() -> Self {
         Self {
             enabled: false,
-            town: "town01".into(),
+            town: "town05-v1".into(),
             seconds: 20.0,
             vehicle: "zoe".into(),
             backbone: Backbone::Transfuser,
@@ -104,6 +105,19 @@ pub struct SimulateSettings {
     /// perturbed).
     #[serde(default)]
     pub perturb: bool,
+    /// Extra camera views rendered off the recorded pose per augmented frame of the training
+    /// drives (PilotNet's shifted and rotated views; `ssil simulate --views`), each labelled
+    /// with the steering back to the recorded path: SIL by the expert from the view's pose,
+    /// SSIL from the odometry alone (docs/labels.md). 0: none.
+    #[serde(default)]
+    pub views: usize,
+    /// Every this many frames gets the extra views.
+    #[serde(default = "two")]
+    pub view_every: usize,
+}
+
+fn two() -> usize {
+    2
 }
 
 /// Pseudo labels.
@@ -339,6 +353,8 @@ impl PipelineConfig {
                     lidar_beams: 16,
                     lidar_columns: 512,
                     perturb: true,
+                    views: 1,
+                    view_every: 2,
                 },
                 labels: LabelSettings {
                     k: vec![1, 2],
@@ -383,6 +399,8 @@ impl PipelineConfig {
                     lidar_beams: 32,
                     lidar_columns: 1024,
                     perturb: true,
+                    views: 1,
+                    view_every: 2,
                 },
                 labels: LabelSettings {
                     k: vec![1, 2, 4, 8],
@@ -440,6 +458,8 @@ impl PipelineConfig {
                         lidar_beams: 32,
                         lidar_columns: 1024,
                         perturb: true,
+                        views: 1,
+                        view_every: 2,
                     },
                     labels: LabelSettings {
                         k: vec![1, 2, 4, 8],
@@ -512,11 +532,30 @@ impl PipelineConfig {
         if s.train_towns.contains(&s.test_town) {
             bail!("simulate.test_town {} is also a training town", s.test_town);
         }
+        for town in &s.train_towns {
+            // A built-in test town, or a variant of one, would leak its layout and palette.
+            if let Ok(spec) = driving_sim::TownSpec::builtin_or_variant(town)
+                && spec.split != driving_sim::Split::Train
+            {
+                bail!("simulate.train_towns: {town} is a held-out test town (or a variant of one)");
+            }
+        }
+        let f = &self.feature_learning;
+        if f.enabled && s.train_towns.contains(&f.town) {
+            bail!(
+                "feature_learning.town {} is a training town of the large set: Table V's small set must come from \
+                 another town (a variant such as `town01-v1` is one)",
+                f.town
+            );
+        }
         if !(s.seconds_per_route >= 1.0 && s.test_seconds >= 1.0) {
             bail!("simulate.seconds_per_route and simulate.test_seconds must be ≥ 1");
         }
         if s.routes_per_town == 0 {
             bail!("simulate.routes_per_town must be ≥ 1");
+        }
+        if s.views > 8 || s.view_every == 0 {
+            bail!("simulate.views must be in 0..=8 and simulate.view_every ≥ 1");
         }
         if self.labels.k.is_empty() || self.labels.k.contains(&0) {
             bail!("labels.k: needs intervals ≥ 1");
@@ -651,6 +690,31 @@ mod tests {
         }
         let paper = PipelineConfig::preset("paper").expect("paper");
         assert_eq!(paper.models.len(), 12 + 3 + 1);
+        for p in PRESETS {
+            let c = PipelineConfig::preset(p).expect(p);
+            assert!(
+                !c.simulate.train_towns.contains(&c.feature_learning.town),
+                "{p}: Table V's small set comes from a town outside the large set"
+            );
+        }
+    }
+
+    #[test]
+    fn the_test_town_its_variants_and_the_small_sets_town_stay_out_of_training() {
+        let mut c = PipelineConfig::preset("smoke").expect("smoke");
+        c.simulate.train_towns.push("town10-v2".into());
+        let e = c.validate().expect_err("a variant of the test town").to_string();
+        assert!(e.contains("town10-v2"), "{e}");
+        let mut c = PipelineConfig::preset("smoke").expect("smoke");
+        c.simulate.train_towns.push("town03-v2".into());
+        c.validate()
+            .expect("a variant of a training town is a training town");
+        c.feature_learning.town = "town03-v2".into();
+        let e = c
+            .validate()
+            .expect_err("small set from a training town")
+            .to_string();
+        assert!(e.contains("feature_learning.town"), "{e}");
     }
 
     #[test]

@@ -5,7 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use ackermann_geometry::{AckermannConfig, Label, PidConfig, VehicleParams, ackermann_labels, pid_labels};
+use ackermann_geometry::{
+    AckermannConfig, Label, Lookahead, PidConfig, VehicleParams, ackermann_labels, lookahead_points,
+    pid_labels,
+};
 use anyhow::{Context as _, bail};
 use dataset::DrivingDataset;
 use lidar_odometry::OdometryConfig;
@@ -35,6 +38,46 @@ pub struct Targets {
     /// frame i + this.
     #[serde(default)]
     pub lead_frames: BTreeMap<String, usize>,
+    /// Per frame, the odometry path's rear-axle position a pure-pursuit look-ahead ahead, in
+    /// that frame's planar SSIL axes (x right, y forward), metres: what labels a view off the
+    /// recorded pose (`ackermann_geometry::view_label`). `None` near the drive's end.
+    #[serde(default)]
+    pub lookahead_m: Vec<Option<[f64; 2]>>,
+    /// The vehicle the labels were made for.
+    #[serde(default)]
+    pub vehicle: Option<LabelVehicle>,
+}
+
+/// The vehicle geometry behind a drive's labels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LabelVehicle {
+    /// Wheelbase, m.
+    pub wheelbase_m: f64,
+    /// Steering-wheel angle per front-wheel angle (1 for recordings that log the wheel angle).
+    pub steering_ratio: f64,
+    /// Front-wheel lock, rad.
+    pub max_wheel_angle_rad: f64,
+}
+
+impl LabelVehicle {
+    /// The parameters of `vehicle`.
+    #[must_use]
+    pub fn of(vehicle: &VehicleParams) -> Self {
+        Self {
+            wheelbase_m: vehicle.wheelbase_m,
+            steering_ratio: vehicle.steering_from_wheel_angle(1.0),
+            max_wheel_angle_rad: vehicle.max_wheel_angle_rad,
+        }
+    }
+
+    /// As [`VehicleParams`].
+    ///
+    /// # Errors
+    /// When the values are out of range (a damaged `targets.json`).
+    pub fn params(&self) -> anyhow::Result<VehicleParams> {
+        VehicleParams::custom(self.wheelbase_m, self.steering_ratio, self.max_wheel_angle_rad)
+            .map_err(|e| anyhow::anyhow!("targets.json vehicle: {e}"))
+    }
 }
 
 /// Scores of one predictor against the measured steering.
@@ -251,6 +294,14 @@ pub fn run(
     };
     let mut targets = Targets {
         degenerate: so.degenerate.clone(),
+        lookahead_m: lookahead_points(
+            est,
+            AxisConvention::Iso8855,
+            vehicle_from_lidar.translation.x,
+            vehicle_from_lidar.translation.y,
+            &Lookahead::default(),
+        ),
+        vehicle: Some(LabelVehicle::of(vehicle)),
         ..Targets::default()
     };
     let mut scores = Vec::new();

@@ -12,6 +12,8 @@ use driving_net::{
 };
 use serde::{Deserialize, Serialize};
 
+use ackermann_geometry::{ViewOffset, view_label};
+
 use super::config::{ModelSpec, Predictor, Supervision, TrainSettings};
 use super::labels::Targets;
 use super::samples::{ByteSamples, FrameTable, instruction_name};
@@ -21,9 +23,10 @@ use crate::fsio::{progress_bar, write_atomic};
 /// Set by Ctrl-C while a training runs: it stops at the next step and keeps its checkpoint.
 pub static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-/// Whether a training is running (Ctrl-C then stops it gracefully; elsewhere it exits at once:
-/// every output is written atomically and a stage without `stage.json` is never taken for done).
-pub static TRAINING: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// How many trainings are running (Ctrl-C then stops them gracefully; elsewhere it exits at
+/// once: every output is written atomically and a stage without `stage.json` is never taken for
+/// done).
+pub static TRAINING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 /// Training steps left before the run stops as if interrupted (`u64::MAX`: never); for showing
 /// and testing resume.
@@ -56,6 +59,9 @@ pub struct TrainSummary {
     pub instruction_mean_rad: [Option<f64>; 4],
     /// Training samples flagged degenerate (down-weighted by `degenerate_weight`).
     pub degenerate_samples: usize,
+    /// Training samples that are extra views off the recorded pose (`simulate.views`).
+    #[serde(default)]
+    pub view_samples: usize,
     /// Targets are divided by this for training (the training targets' standard deviation), rad.
     pub target_scale_rad: f64,
     /// Per-epoch statistics (losses in scaled units).
@@ -85,9 +91,25 @@ fn targets_of(spec: &ModelSpec, drive: &TrainingDrive) -> anyhow::Result<Vec<Opt
                 .steering_wheel_rad
                 .get(&name)
                 .with_context(|| format!("no {name} labels: add {} to labels.k", spec.k))?;
+            let vehicle = match drive.targets.vehicle {
+                Some(v) => Some(v.params()?),
+                None => None,
+            };
             frames
                 .iter()
-                .map(|f| labels.get(f.index).copied().flatten())
+                .map(|f| {
+                    let recorded = labels.get(f.index).copied().flatten()?;
+                    let Some([right_m, yaw_right_rad]) = f.view else {
+                        return Some(recorded);
+                    };
+                    // A view off the recorded pose: the steering back to the odometry's path.
+                    let target = drive.targets.lookahead_m.get(f.index).copied().flatten()?;
+                    let offset = ViewOffset {
+                        right_m,
+                        yaw_right_rad,
+                    };
+                    Some(view_label(recorded, target, offset, vehicle.as_ref()?))
+                })
                 .collect()
         }
     })
@@ -136,7 +158,7 @@ pub fn train(
         train_set = train_set.with_augmentation(seed);
     }
     let mut val_set = ByteSamples::new(shape);
-    let (mut skipped, mut degenerate, mut perturbed_frames) = (0, 0, 0);
+    let (mut skipped, mut degenerate, mut perturbed_frames, mut view_samples) = (0, 0, 0, 0);
     // An SSIL target of frame i is shaped by the commands of frames i + lead − k … i + lead; a
     // SIL model leaves out the same frames as its SSIL twin (k = 1), so both learn from the
     // same images.
@@ -147,7 +169,23 @@ pub fn train(
     };
     let (mut sums, mut counts) = ([0.0f64; 4], [0usize; 4]);
     for d in drives {
-        let n = d.frames.index.frames.len();
+        // Validation stretches are cut over the recorded frames; an extra view shares its
+        // recorded frame's split (and is left out when that is validation: a view of a
+        // validation frame would leak it into training, and its label is not recorded).
+        let recorded: Vec<usize> = d
+            .frames
+            .index
+            .frames
+            .iter()
+            .filter(|f| f.view.is_none())
+            .map(|f| f.index)
+            .collect();
+        let n = recorded.len();
+        let position = |index: usize| {
+            recorded
+                .binary_search(&index)
+                .unwrap_or_else(|p| p.min(n.saturating_sub(1)))
+        };
         let lead = d.targets.lead_frames.get(&predictor).copied().unwrap_or(0);
         let perturbed: Vec<usize> = d
             .frames
@@ -176,9 +214,14 @@ pub fn train(
                 target: target as f32,
                 weight: if flagged { settings.degenerate_weight } else { 1.0 },
             };
-            if is_validation(i, n, settings.validation_fraction) {
+            let view = d.frames.index.frames[i].view.is_some();
+            if is_validation(position(frame), n, settings.validation_fraction) {
+                if view {
+                    continue;
+                }
                 val_set.push(&d.frames, i, labels)?;
             } else {
+                view_samples += usize::from(view);
                 degenerate += usize::from(flagged);
                 let instruction = labels.instruction.min(3);
                 sums[instruction] += target;
@@ -267,9 +310,9 @@ pub fn train(
         }
     };
     let val = (!val_set.is_empty()).then_some(&val_set as &dyn driving_net::SampleSource);
-    TRAINING.store(true, Ordering::Relaxed);
+    TRAINING.fetch_add(1, Ordering::SeqCst);
     let report = trainer.fit(&train_set, val, &mut on_event);
-    TRAINING.store(false, Ordering::Relaxed);
+    TRAINING.fetch_sub(1, Ordering::SeqCst);
     let report = report?;
     bar.finish_and_clear();
     if !report.completed {
@@ -312,6 +355,7 @@ pub fn train(
                 (counts[j] > 0).then(|| sums[j] / counts[j] as f64)
             }),
             degenerate_samples: degenerate,
+            view_samples,
             target_scale_rad: scale,
             best_epoch: report.best.map(|b| b.0),
             val_mse_rad2: report.best.map(|b| b.1 * scale * scale),
@@ -464,4 +508,88 @@ pub fn open_loop(
         },
         vec![file],
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::config::{Backbone, Conditioning};
+    use crate::pipeline::labels::LabelVehicle;
+    use crate::pipeline::samples::{FrameIndex, FrameMeta};
+    use ackermann_geometry::{Lookahead, VehicleParams};
+
+    fn meta(index: usize, expert: f64, view: Option<[f64; 2]>) -> FrameMeta {
+        FrameMeta {
+            index,
+            t_ns: 0,
+            instruction: 0,
+            expert_sw_rad: Some(expert),
+            measured_sw_rad: None,
+            speed_mps: Some(10.0),
+            perturbed: false,
+            view,
+        }
+    }
+
+    /// A straight drive: every recorded label 0, the look-ahead target straight ahead.
+    #[test]
+    fn a_view_shifted_right_on_a_straight_road_gets_the_look_ahead_arcs_left_turn() {
+        let vehicle = VehicleParams::audi_q7_etron();
+        let l = Lookahead::default().distance_m(10.0);
+        let d = 0.7;
+        let frames = FrameTable {
+            index: FrameIndex {
+                width: 1,
+                height: 1,
+                frames: vec![
+                    meta(0, 0.0, None),
+                    meta(1, 0.0, None),
+                    meta(1, -0.4, Some([d, 0.0])),
+                ],
+                skipped: Vec::new(),
+            },
+            pixels: vec![0; 9],
+        };
+        let mut targets = Targets {
+            lookahead_m: vec![Some([0.0, l]); 2],
+            vehicle: Some(LabelVehicle::of(&vehicle)),
+            ..Targets::default()
+        };
+        targets
+            .steering_wheel_rad
+            .insert("ackermann_k1".into(), vec![Some(0.0), Some(0.0)]);
+        let drive = TrainingDrive { frames, targets };
+        let ssil = ModelSpec::new(Backbone::Pilotnet, Conditioning::Caca, Supervision::Ssil);
+        let t = targets_of(&ssil, &drive).expect("targets");
+        let kappa = -2.0 * d / (l * l + d * d);
+        let expected = vehicle.steering_from_wheel_angle((vehicle.wheelbase_m * kappa).atan());
+        assert_eq!(t[0], Some(0.0));
+        let view = t[2].expect("a view label");
+        assert!(view < 0.0, "left turn: {view}");
+        assert!((view - expected).abs() < 1e-12, "{view} vs {expected}");
+        // SIL's label of the view is the expert's command from the view's pose.
+        let sil = ModelSpec::new(Backbone::Pilotnet, Conditioning::Caca, Supervision::Sil);
+        assert_eq!(targets_of(&sil, &drive).expect("targets")[2], Some(-0.4));
+        // Without a look-ahead target (the drive's end) the view has no label.
+        let mut end = drive;
+        end.targets.lookahead_m[1] = None;
+        assert_eq!(targets_of(&ssil, &end).expect("targets")[2], None);
+    }
+
+    #[test]
+    fn validation_stretches_are_spread_over_the_drive_at_the_fraction() {
+        let n = 1000;
+        let held: Vec<bool> = (0..n).map(|i| is_validation(i, n, 0.15)).collect();
+        let count = held.iter().filter(|h| **h).count();
+        assert!((140..=160).contains(&count), "{count}");
+        // Held out in every third of the drive (3 stretches of 20), not only at its end.
+        for part in held.chunks(n.div_ceil(3)) {
+            assert!(part.iter().any(|h| *h));
+        }
+        // Whole stretches: a held-out frame's stretch (50 frames) is held out entirely.
+        assert!(
+            held.chunks(50)
+                .all(|c| c.iter().all(|h| *h) || c.iter().all(|h| !*h))
+        );
+    }
 }

@@ -83,9 +83,18 @@ pub struct PipelineArgs {
     /// Run nothing: list every stage as cached, stale (and why) or not yet run.
     #[arg(long, visible_alias = "list")]
     pub dry_run: bool,
-    /// Stop as if interrupted after this many training steps (shows and tests resuming).
+    /// Stop as if interrupted after this many training steps (shows and tests resuming; the
+    /// models then run one at a time).
     #[arg(long, hide = true)]
     pub interrupt_after_steps: Option<u64>,
+    /// Independent stages run this many at once (drives, models); the outputs are the same
+    /// for any value. Default: the machine's cores.
+    #[arg(long, default_value_t = default_jobs())]
+    pub jobs: usize,
+}
+
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
 }
 
 /// What the data stages produced.
@@ -148,7 +157,7 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
     // Ctrl-C exits at once); anywhere else: exit at once (outputs are atomic, and a stage
     // without its `stage.json` is redone). A second handler cannot be installed: ignore that.
     let _ = ctrlc::set_handler(|| {
-        if learn::TRAINING.load(Ordering::Relaxed) && !INTERRUPTED.swap(true, Ordering::Relaxed) {
+        if learn::TRAINING.load(Ordering::SeqCst) > 0 && !INTERRUPTED.swap(true, Ordering::Relaxed) {
             #[allow(clippy::print_stderr)]
             {
                 eprintln!("\ninterrupt: stopping training at the next step (Ctrl-C again to quit now)");
@@ -158,9 +167,14 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         }
     });
     let started = Instant::now();
+    let jobs = if args.interrupt_after_steps.is_some() {
+        1
+    } else {
+        args.jobs.max(1)
+    };
 
     let data = match (args.dataset, &args.root) {
-        (None, _) => synthetic(&cfg, runner)?,
+        (None, _) => synthetic(&cfg, runner, jobs)?,
         (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, runner)?,
         (Some(_), None) => anyhow::bail!("--dataset needs --root"),
     };
@@ -184,92 +198,41 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         .collect::<anyhow::Result<Vec<_>>>()?;
     let test_table = FrameTable::concat(&test_tables)?;
     let test_hashes: Vec<String> = data.test.iter().flat_map(Done::hashes).collect();
-    let mut models = Vec::new();
-    let mut recorded_mcap = false;
-    let mut trained_files = Vec::new();
-    for spec in &cfg.models {
-        let name = format!("train/{}", spec.name());
-        let mut inputs: Vec<String> = data.train.iter().flat_map(|(_, _, f)| f.hashes()).collect();
-        if spec.supervision == Supervision::Ssil {
-            for (_, l, _) in &data.train {
-                inputs.push(l.hash_of("targets.json")?);
-            }
-        }
-        let key_config = (spec, spec.net_config(), &cfg.train, cfg.seed);
-        let trained = runner.run(&name, &key_config, &inputs, |ctx| {
-            learn::train(spec, &cfg.train, cfg.seed, &drives, None, ctx)
-        })?;
-        let t = &trained.summary;
-        say(
-            &name,
-            &trained,
-            &format!(
-                "{} train / {} val samples, {} epochs, val MSE {}, {:.0} ms/step{}",
-                t.train_samples,
-                t.val_samples,
-                t.history.len(),
-                t.val_mse_rad2.map_or("n/a".into(), |v| format!("{v:.4} rad²")),
-                t.median_step_ms,
-                t.resumed_from_step
-                    .map_or(String::new(), |s| format!(", resumed from step {s}"))
-            ),
-        );
-        let model_file = trained.path("model.safetensors");
-        let policy = Policy::load(&model_file, t.target_scale_rad)?;
-        let model_hash = trained.hashes();
-
-        let name = format!("open-loop/{}", spec.name());
-        let open_inputs = [model_hash.clone(), test_hashes.clone()].concat();
-        let means = t.instruction_mean_rad;
-        let open = runner.run(&name, &means, &open_inputs, |ctx| {
-            learn::open_loop(&policy, &test_table, &means, &ctx.dir)
-        })?;
-        say(
-            &name,
-            &open,
-            &format!(
-                "test MSE {:.4} rad² over {} frames (predicting 0: {:.4}, the per-instruction mean: {:.4})",
-                open.summary.mse_rad2,
-                open.summary.frames,
-                open.summary.zero_baseline_mse_rad2,
-                open.summary.instruction_mean_baseline_mse_rad2
-            ),
-        );
-
-        let (closed, closed_training_town) = match &data.plans {
-            Some(plans) => {
-                let record = !recorded_mcap && spec.supervision == Supervision::Ssil;
-                recorded_mcap |= record;
-                let (test, diag) = closed_loops(
-                    runner,
-                    &spec.name(),
-                    Some(&policy),
-                    &model_hash,
-                    plans,
-                    &data.vehicle.name,
-                    record,
-                )?;
-                (Some(test), diag)
-            }
-            None => (None, None),
-        };
-        trained_files.push((*spec, model_file.clone(), model_hash.clone()));
-        models.push(report::ModelResult {
-            spec: *spec,
-            train: trained.summary,
-            open_loop: open.summary,
-            closed_loop: closed,
-            closed_loop_training_town: closed_training_town,
-            model_file,
-        });
-    }
-    let (expert, expert_training_town) = match &data.plans {
-        Some(plans) => {
-            let (test, diag) = closed_loops(runner, "expert", None, &[], plans, &data.vehicle.name, false)?;
-            (Some(test), diag)
-        }
-        None => (None, None),
+    // One chain per model (train → open loop → closed loop), `--jobs` of them at once; the
+    // expert's closed loop is one more. The drive MCAP is recorded for the first SSIL model.
+    let first_ssil = cfg.models.iter().position(|m| m.supervision == Supervision::Ssil);
+    let chains: Vec<Option<usize>> = (0..cfg.models.len()).map(Some).chain([None]).collect();
+    let ctx = ModelCtx {
+        cfg: &cfg,
+        runner,
+        data: &data,
+        drives: &drives,
+        test_table: &test_table,
+        test_hashes: &test_hashes,
     };
+    let mut results = in_parallel(jobs, &chains, |_, chain| match chain {
+        Some(i) => model_chain(&ctx, *i, first_ssil == Some(*i)).map(Chain::Model),
+        None => match &data.plans {
+            Some(plans) => {
+                let (test, diag) =
+                    closed_loops(runner, "expert", None, &[], plans, &data.vehicle.name, false)?;
+                Ok(Chain::Expert(Some(test), diag))
+            }
+            None => Ok(Chain::Expert(None, None)),
+        },
+    })?;
+    let (expert, expert_training_town) = match results.pop() {
+        Some(Chain::Expert(test, diag)) => (test, diag),
+        _ => (None, None),
+    };
+    let mut models = Vec::new();
+    let mut trained_files = Vec::new();
+    for r in results {
+        if let Chain::Model(m) = r {
+            trained_files.push((m.spec, m.model_file.clone(), m.model_hash.clone()));
+            models.push(m.result);
+        }
+    }
 
     let feature_learning = match (&data.plans, cfg.feature_learning.enabled) {
         (Some((test_plan, _)), true) => Some(feature_learning(&cfg, runner, test_plan, &trained_files)?),
@@ -296,6 +259,7 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         expert_training_town,
         feature_learning,
         seconds: started.elapsed().as_secs_f64(),
+        stage_times: runner.times(),
         code: report::CodeInfo {
             ssil_version: env!("CARGO_PKG_VERSION").to_owned(),
             fingerprint: code::program_fingerprint(code::embedded()).hex,
@@ -315,12 +279,165 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
     Ok(())
 }
 
+/// What every model chain reads.
+struct ModelCtx<'a> {
+    cfg: &'a PipelineConfig,
+    runner: &'a Runner,
+    data: &'a Prepared,
+    drives: &'a [TrainingDrive],
+    test_table: &'a FrameTable,
+    test_hashes: &'a [String],
+}
+
+/// One trained and evaluated model.
+struct ModelDone {
+    spec: config::ModelSpec,
+    model_file: PathBuf,
+    model_hash: Vec<String>,
+    result: report::ModelResult,
+}
+
+/// What a chain of stages produced: a model's, or the expert's closed loops.
+#[allow(clippy::large_enum_variant)] // one value per model
+enum Chain {
+    Model(Box<ModelDone>),
+    Expert(Option<drive::ClosedLoopSummary>, Option<drive::ClosedLoopSummary>),
+}
+
+/// Model `i` of the configuration: train, open loop, closed loop (recording the drive MCAP
+/// when `record`).
+fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Box<ModelDone>> {
+    let (cfg, runner, data) = (c.cfg, c.runner, c.data);
+    let spec = &cfg.models[i];
+    let name = format!("train/{}", spec.name());
+    let mut inputs: Vec<String> = data.train.iter().flat_map(|(_, _, f)| f.hashes()).collect();
+    if spec.supervision == Supervision::Ssil {
+        for (_, l, _) in &data.train {
+            inputs.push(l.hash_of("targets.json")?);
+        }
+    }
+    let key_config = (spec, spec.net_config(), &cfg.train, cfg.seed);
+    let trained = runner.run(&name, &key_config, &inputs, |ctx| {
+        learn::train(spec, &cfg.train, cfg.seed, c.drives, None, ctx)
+    })?;
+    let t = &trained.summary;
+    say(
+        &name,
+        &trained,
+        &format!(
+            "{} train / {} val samples, {} epochs, val MSE {}, {:.0} ms/step{}",
+            t.train_samples,
+            t.val_samples,
+            t.history.len(),
+            t.val_mse_rad2.map_or("n/a".into(), |v| format!("{v:.4} rad²")),
+            t.median_step_ms,
+            t.resumed_from_step
+                .map_or(String::new(), |s| format!(", resumed from step {s}"))
+        ),
+    );
+    let model_file = trained.path("model.safetensors");
+    let policy = Policy::load(&model_file, t.target_scale_rad)?;
+    let model_hash = trained.hashes();
+
+    let name = format!("open-loop/{}", spec.name());
+    let open_inputs = [model_hash.clone(), c.test_hashes.to_vec()].concat();
+    let means = t.instruction_mean_rad;
+    let open = runner.run(&name, &means, &open_inputs, |ctx| {
+        learn::open_loop(&policy, c.test_table, &means, &ctx.dir)
+    })?;
+    say(
+        &name,
+        &open,
+        &format!(
+            "test MSE {:.4} rad² over {} frames (predicting 0: {:.4}, the per-instruction mean: {:.4})",
+            open.summary.mse_rad2,
+            open.summary.frames,
+            open.summary.zero_baseline_mse_rad2,
+            open.summary.instruction_mean_baseline_mse_rad2
+        ),
+    );
+
+    let (closed, closed_training_town) = match &data.plans {
+        Some(plans) => {
+            let (test, diag) = closed_loops(
+                runner,
+                &spec.name(),
+                Some(&policy),
+                &model_hash,
+                plans,
+                &data.vehicle.name,
+                record,
+            )?;
+            (Some(test), diag)
+        }
+        None => (None, None),
+    };
+    Ok(Box::new(ModelDone {
+        spec: *spec,
+        model_file: model_file.clone(),
+        model_hash,
+        result: report::ModelResult {
+            spec: *spec,
+            train: trained.summary,
+            open_loop: open.summary,
+            closed_loop: closed,
+            closed_loop_training_town: closed_training_town,
+            model_file,
+        },
+    }))
+}
+
+/// `f` on every item, up to `jobs` at once, the results in the items' order. After a failure
+/// no further item starts; the first failure (in item order) is returned. With one job it runs
+/// in the calling thread.
+fn in_parallel<T, R, F>(jobs: usize, items: &[T], f: F) -> anyhow::Result<Vec<R>>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(usize, &T) -> anyhow::Result<R> + Sync,
+{
+    if jobs <= 1 || items.len() <= 1 {
+        return items.iter().enumerate().map(|(i, t)| f(i, t)).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<anyhow::Result<R>>>> =
+        items.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(items.len()) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(item) = items.get(i) else { break };
+                    let r = f(i, item);
+                    let failed = r.is_err();
+                    *slots[i].lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(r);
+                    if failed {
+                        next.store(items.len(), Ordering::SeqCst);
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    let mut out = Vec::with_capacity(items.len());
+    for slot in slots {
+        match slot
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+        {
+            Some(r) => out.push(r?),
+            None => anyhow::bail!("a parallel stage was not run after an earlier failure"),
+        }
+    }
+    Ok(out)
+}
+
 /// Stages 1–3 on the synthetic world.
-fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> {
+fn synthetic(cfg: &PipelineConfig, runner: &Runner, jobs: usize) -> anyhow::Result<Prepared> {
     let s = &cfg.simulate;
     // The simulated vehicle; its labels use the same parameters.
     let vehicle = VehicleParams::audi_q7_etron();
-    let sim = |town: &str, routes: u64, seconds: f64, lidar_beams: u32, perturb: bool| SimulateArgs {
+    let sim = |town: &str, routes: u64, seconds: f64, lidar_beams: u32, training: bool| SimulateArgs {
         town: town.to_owned(),
         seed: cfg.seed,
         routes,
@@ -328,44 +445,59 @@ fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> 
         lidar_beams,
         lidar_columns: s.lidar_columns,
         vehicle: "q7".into(),
-        perturb,
+        perturb: training && s.perturb,
+        views: if training { s.views } else { 0 },
+        view_every: s.view_every,
         out: PathBuf::new(),
     };
-    let mut drives = Vec::new();
-    for town in &s.train_towns {
-        let d = simulate::stage(
+    // The training towns and the test town (the last), `jobs` at once.
+    let towns: Vec<(&String, bool)> = s
+        .train_towns
+        .iter()
+        .map(|t| (t, true))
+        .chain([(&s.test_town, false)])
+        .collect();
+    let mut recorded = in_parallel(jobs, &towns, |_, &(town, training)| {
+        let args = if training {
+            sim(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams, true)
+        } else {
+            sim(town, 1, s.test_seconds, 0, false)
+        };
+        simulate::drives(&simulate::stage(
             runner,
             &format!("simulate/{}", stem(town)),
-            &sim(
-                town,
-                s.routes_per_town,
-                s.seconds_per_route,
-                s.lidar_beams,
-                s.perturb,
-            ),
-        )?;
-        drives.extend(simulate::drives(&d)?);
-    }
-    let test = simulate::stage(
-        runner,
-        &format!("simulate/{}", stem(&s.test_town)),
-        &sim(&s.test_town, 1, s.test_seconds, 0, false),
-    )?;
-    let test_drive = simulate::drives(&test)?
-        .into_iter()
-        .next()
+            &args,
+        )?)
+    })?;
+    let test_drive = recorded
+        .pop()
+        .and_then(|d| d.into_iter().next())
         .context("the test town recorded no drive")?;
+    let drives: Vec<_> = recorded.into_iter().flatten().collect();
 
-    let mut train = Vec::new();
-    for drive in &drives {
+    // Per drive: labels and frames; the test drive's frames last.
+    let all: Vec<(&simulate::Drive, bool)> = drives
+        .iter()
+        .map(|d| (d, true))
+        .chain([(&test_drive, false)])
+        .collect();
+    let mut prepared = in_parallel(jobs, &all, |_, &(drive, training)| {
         let scene = stem(&drive.bag.to_string_lossy());
-        let name = format!("labels/{scene}");
-        let labels = labels::bag_stage(runner, &name, drive, &cfg.labels, &vehicle)?;
+        if !training {
+            return Ok((
+                None,
+                samples::bag_frames_stage(runner, &scene, drive, Reference::Camera)?,
+            ));
+        }
+        let labels = labels::bag_stage(runner, &format!("labels/{scene}"), drive, &cfg.labels, &vehicle)?;
         let frames = samples::bag_frames_stage(runner, &scene, drive, Reference::Lidar)?;
-        train.push((scene, labels, frames));
-    }
-    let test_scene = stem(&test_drive.bag.to_string_lossy());
-    let test_frames = samples::bag_frames_stage(runner, &test_scene, &test_drive, Reference::Camera)?;
+        Ok((Some((scene, labels)), frames))
+    })?;
+    let test_frames = prepared.pop().context("no test frames")?.1;
+    let train = prepared
+        .into_iter()
+        .filter_map(|(l, f)| l.map(|(scene, labels)| (scene, labels, f)))
+        .collect();
     let plans = closed_loop_plans(cfg)?;
     Ok(Prepared {
         train,
@@ -373,13 +505,26 @@ fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> 
         plans: Some(plans),
         vehicle,
         source: format!(
-            "Synthetic world, seed {}. Training towns {} ({} × {:.0} s each, LiDAR {} beams × {} columns); held-out test town {}",
+            "Synthetic world, seed {}. Training towns {} ({} × {:.0} s each, LiDAR {} beams × {} columns{}{}); held-out test town {}",
             cfg.seed,
             s.train_towns.join(", "),
             s.routes_per_town,
             s.seconds_per_route,
             s.lidar_beams,
             s.lidar_columns,
+            if s.perturb {
+                ", perturbed with recoveries"
+            } else {
+                ""
+            },
+            if s.views > 0 {
+                format!(
+                    ", {} extra camera view(s) off the recorded pose every {} frames",
+                    s.views, s.view_every
+                )
+            } else {
+                String::new()
+            },
             s.test_town
         ),
     })
@@ -600,6 +745,8 @@ fn feature_learning(
             lidar_columns: cfg.simulate.lidar_columns,
             vehicle: f.vehicle.clone(),
             perturb: false,
+            views: 0,
+            view_every: 2,
             out: PathBuf::new(),
         },
     )?;
@@ -662,4 +809,37 @@ fn feature_learning(
         sil_small,
         ssil_features_new_head: ssil_head,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn in_parallel_keeps_the_items_order_and_returns_the_first_failure() {
+        let items: Vec<u64> = (0..40).collect();
+        for jobs in [1, 2, 5] {
+            let out = in_parallel(jobs, &items, |i, x| {
+                // Uneven work, so the items finish out of order.
+                std::thread::sleep(std::time::Duration::from_millis((x * 7) % 5));
+                Ok((i, x * x))
+            })
+            .expect("all succeed");
+            assert_eq!(
+                out,
+                items.iter().map(|x| (*x as usize, x * x)).collect::<Vec<_>>()
+            );
+            let err = in_parallel(jobs, &items, |_, x| {
+                if *x == 3 || *x == 30 {
+                    anyhow::bail!("item {x} failed")
+                }
+                Ok(*x)
+            })
+            .expect_err("a failure");
+            assert!(
+                err.to_string().contains("item 3 failed"),
+                "{err} with {jobs} jobs"
+            );
+        }
+    }
 }

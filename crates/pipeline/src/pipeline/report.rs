@@ -12,6 +12,7 @@ use super::drive::{ClosedLoopSummary, RouteResult};
 use super::labels::LabelsSummary;
 use super::learn::{OpenLoopSummary, TrainSummary, TrainingDrive};
 use super::plots;
+use super::stage::StageTime;
 use crate::fsio::write_atomic;
 
 /// One model's results.
@@ -69,6 +70,8 @@ pub struct Report {
     pub feature_learning: Option<FeatureLearningResult>,
     /// Wall-clock seconds of this run (cached stages cost nothing).
     pub seconds: f64,
+    /// Every stage of the run with its wall time.
+    pub stage_times: Vec<StageTime>,
     /// The code the report came from.
     pub code: CodeInfo,
 }
@@ -365,9 +368,10 @@ pub fn markdown(r: &Report) -> String {
         Some(f) => {
             let _ = writeln!(
                 o,
-                "Small labelled set: {} frames recorded with vehicle `{}` (the large pseudo-labelled set is the SSIL \
-                 training set, vehicle {}); both models drive the test town with `{}`.\n",
-                f.small_frames, f.vehicle, r.vehicle, f.vehicle
+                "Small labelled set: {} frames recorded in `{}` with vehicle `{}`, a town outside the large set (the \
+                 large pseudo-labelled set is the SSIL training set, vehicle {}); both models drive the test town with \
+                 `{}`.\n",
+                f.small_frames, c.feature_learning.town, f.vehicle, r.vehicle, f.vehicle
             );
             let _ = writeln!(o, "| model | RC | DS | paper RC / DS |\n|---|---|---|---|");
             for ((name, _, c), paper) in [(&f.sil_small, "13 / 8"), (&f.ssil_features_new_head, "24 / 13")] {
@@ -444,16 +448,17 @@ pub fn markdown(r: &Report) -> String {
     // Training.
     let _ = writeln!(
         o,
-        "\n## Training\n\n| model | train / val samples | skipped | perturbed (left out) | epochs | best epoch | val MSE (own labels) | ms/step | resumed |\n|---|---|---|---|---|---|---|---|---|"
+        "\n## Training\n\n| model | train / val samples | of them extra views | skipped | perturbed (left out) | epochs | best epoch | val MSE (own labels) | ms/step | resumed |\n|---|---|---|---|---|---|---|---|---|---|"
     );
     for m in &r.models {
         let t = &m.train;
         let _ = writeln!(
             o,
-            "| {} | {} / {} | {} | {} | {} | {} | {} | {:.0} | {} |",
+            "| {} | {} / {} | {} | {} | {} | {} | {} | {} | {:.0} | {} |",
             m.spec.name(),
             t.train_samples,
             t.val_samples,
+            t.view_samples,
             t.skipped_frames,
             t.perturbed_frames,
             t.history.len(),
@@ -464,6 +469,8 @@ pub fn markdown(r: &Report) -> String {
                 .map_or("no".into(), |s| format!("from step {s}"))
         );
     }
+
+    stage_times(&mut o, &r.stage_times);
 
     // Findings.
     let _ = writeln!(o, "\n## Against the paper's claims\n");
@@ -477,6 +484,50 @@ pub fn markdown(r: &Report) -> String {
          infractions)\n- `report.json`: every number above\n- closed-loop drive for Foxglove: `closed-loop/<first SSIL model>/drive.mcap`"
     );
     o
+}
+
+/// "Where the time went": per kind of stage, how many ran and how long they took.
+fn stage_times(o: &mut String, times: &[StageTime]) {
+    if times.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        o,
+        "\n## Where the time went\n\nWall time per kind of stage, as each stage recorded it when it ran (a cached \
+         stage cost this run nothing; its time is that of the run that made it).\n\n| stages | ran | cached | seconds (ran) | seconds (cached, when made) |\n|---|---|---|---|---|"
+    );
+    let mut kinds: Vec<&str> = Vec::new();
+    for t in times {
+        let kind = t.name.split('/').next().unwrap_or("");
+        if !kinds.contains(&kind) {
+            kinds.push(kind);
+        }
+    }
+    let secs = |it: &mut dyn Iterator<Item = &StageTime>| -> String {
+        let v: Vec<Option<f64>> = it.map(|t| t.wall_s).collect();
+        if v.is_empty() {
+            "—".into()
+        } else if v.iter().all(Option::is_some) {
+            format!("{:.0}", v.iter().flatten().sum::<f64>())
+        } else {
+            format!("≥ {:.0}", v.iter().flatten().sum::<f64>())
+        }
+    };
+    for kind in kinds {
+        let of = |cached: bool| {
+            times
+                .iter()
+                .filter(move |t| t.cached == cached && t.name.split('/').next() == Some(kind))
+        };
+        let _ = writeln!(
+            o,
+            "| {kind} | {} | {} | {} | {} |",
+            of(false).count(),
+            of(true).count(),
+            secs(&mut of(false)),
+            secs(&mut of(true))
+        );
+    }
 }
 
 /// A model must reach this DS (%) in closed loop before its agreement with its twin counts.

@@ -15,10 +15,10 @@ use driving_net::{ImageShape, Labels, SampleSource};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-use super::simulate::Drive;
+use super::simulate::{Drive, view_bags};
 use super::stage::{Done, Runner, say};
 use crate::fsio::{progress_bar, read_text, write_atomic};
-use crate::simulate_cmd::PerturbationFile;
+use crate::simulate_cmd::{PerturbationFile, ViewsFile};
 
 /// One frame's recorded values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -40,6 +40,11 @@ pub struct FrameMeta {
     /// recoveries; see `driving_sim::perturbation`): training leaves it out.
     #[serde(default)]
     pub perturbed: bool,
+    /// An extra view rendered off the recorded pose of frame `index` (`[right_m,
+    /// yaw_right_rad]`, positive = right, clockwise); its `expert_sw_rad` is the expert's
+    /// command from the view's pose. `None`: the recorded camera.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub view: Option<[f64; 2]>,
 }
 
 /// `frames.json`.
@@ -186,6 +191,32 @@ pub fn extract(
     shape: ImageShape,
     dir: &Path,
 ) -> anyhow::Result<(FrameIndex, Vec<PathBuf>)> {
+    write_table(&read_frames(ds, scene, expert, perturbed, shape)?, dir)
+}
+
+/// Writes `images.u8` and `frames.json` of `table` into `dir`; returns the index and the files.
+///
+/// # Errors
+/// When a file cannot be written.
+pub fn write_table(table: &FrameTable, dir: &Path) -> anyhow::Result<(FrameIndex, Vec<PathBuf>)> {
+    let img = dir.join("images.u8");
+    let meta = dir.join("frames.json");
+    write_atomic(&img, &table.pixels)?;
+    write_atomic(&meta, serde_json::to_string(&table.index)?.as_bytes())?;
+    Ok((table.index.clone(), vec![img, meta]))
+}
+
+/// The camera frames of scene `scene` in memory, as [`extract`] writes them.
+///
+/// # Errors
+/// When no frame is usable.
+pub fn read_frames(
+    ds: &dyn DrivingDataset,
+    scene: usize,
+    expert: &dyn Fn(usize) -> anyhow::Result<Option<f64>>,
+    perturbed: &[usize],
+    shape: ImageShape,
+) -> anyhow::Result<FrameTable> {
     let info = ds.scenes().get(scene).context("no such scene")?.clone();
     let n = info.frames;
     let bar = progress_bar(n, "frames", format!("frames {}", info.name));
@@ -221,6 +252,7 @@ pub fn extract(
             measured_sw_rad: frame.steering_wheel_angle_rad,
             speed_mps: frame.speed_mps,
             perturbed: perturbed.binary_search(&i).is_ok(),
+            view: None,
         });
     }
     bar.finish_and_clear();
@@ -234,11 +266,52 @@ pub fn extract(
         frames,
         skipped,
     };
-    let img = dir.join("images.u8");
-    let meta = dir.join("frames.json");
-    write_atomic(&img, &pixels)?;
-    write_atomic(&meta, serde_json::to_string(&index)?.as_bytes())?;
-    Ok((index, vec![img, meta]))
+    Ok(FrameTable { index, pixels })
+}
+
+/// The extra views of a drive (`views.json` and its bags) as frames: each keeps the index of
+/// the recorded frame it was rendered from, its offset, the expert's command from its pose,
+/// and that frame's perturbation flag.
+///
+/// # Errors
+/// When a file cannot be read, is malformed, or disagrees with `views.json`.
+pub fn read_views(views_json: &Path, perturbed: &[usize], shape: ImageShape) -> anyhow::Result<FrameTable> {
+    let record: ViewsFile = serde_json::from_str(&read_text(views_json)?)
+        .with_context(|| format!("{}: malformed", views_json.display()))?;
+    if record.offsets.len() != record.bags.len() {
+        bail!(
+            "{}: {} bags but {} offset lists",
+            views_json.display(),
+            record.bags.len(),
+            record.offsets.len()
+        );
+    }
+    let mut tables = Vec::new();
+    for (bag, offsets) in view_bags(views_json)?.iter().zip(&record.offsets) {
+        let ds = open_bag(bag, Reference::Camera, ReaderConfig::ssil())?;
+        let expert = |i| Ok(ds.expert_label(0, i)?.map(|e| e.steering_wheel_angle_rad));
+        let mut t = read_frames(&ds, 0, &expert, &[], shape).with_context(|| bag.display().to_string())?;
+        if offsets.len() != record.frames.len() || !t.index.skipped.is_empty() {
+            bail!(
+                "{}: {} frames ({} unusable), but {} lists {} views with {} offsets",
+                bag.display(),
+                t.index.frames.len(),
+                t.index.skipped.len(),
+                views_json.display(),
+                record.frames.len(),
+                offsets.len()
+            );
+        }
+        for f in &mut t.index.frames {
+            let n = f.index;
+            f.index = record.frames[n];
+            f.view = Some(offsets[n]);
+            f.perturbed = perturbed.binary_search(&f.index).is_ok();
+            f.measured_sw_rad = None;
+        }
+        tables.push(t);
+    }
+    FrameTable::concat(&tables)
 }
 
 /// The input size of every pipeline network (both CPU presets): 3 × 64 × 256.
@@ -267,6 +340,7 @@ pub fn bag_frames_stage(
             &drive.hash,
             perturbation_hash,
             format!("{reference:?}").to_lowercase(),
+            drive.views.as_ref().map(|(_, h)| h),
         ),
         |dir| {
             let ds = open_bag(&drive.bag, reference, ReaderConfig::ssil())?;
@@ -280,7 +354,12 @@ pub fn bag_frames_stage(
                 None => Vec::new(),
             };
             perturbed.sort_unstable();
-            extract(&ds, 0, &expert, &perturbed, INPUT, dir)
+            let recorded = read_frames(&ds, 0, &expert, &perturbed, INPUT)?;
+            let table = match &drive.views {
+                Some((views, _)) => FrameTable::concat(&[recorded, read_views(views, &perturbed, INPUT)?])?,
+                None => recorded,
+            };
+            write_table(&table, dir)
         },
     )
 }

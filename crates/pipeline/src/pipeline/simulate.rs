@@ -1,9 +1,12 @@
 //! The simulate stage: the expert drives a town and its runs are recorded as ROS 2 MCAP.
 
+use std::path::{Path, PathBuf};
+
 use anyhow::Context as _;
 
 use super::stage::{Done, Runner, say};
-use crate::simulate_cmd::{RunSummary, SimulateArgs, simulate};
+use crate::fsio::read_text;
+use crate::simulate_cmd::{RunSummary, SimulateArgs, ViewsFile, simulate};
 
 /// The simulate stage `name`: `args` (their `out` ignored) drive the expert and record MCAP
 /// into the stage directory; the stage is keyed by the arguments.
@@ -16,10 +19,15 @@ pub fn stage(runner: &Runner, name: &str, args: &SimulateArgs) -> anyhow::Result
             out: ctx.dir.clone(),
             ..args.clone()
         })?;
-        let files = runs
-            .iter()
-            .flat_map(|r| std::iter::once(r.bag.clone()).chain(r.perturbation.clone()))
-            .collect();
+        let mut files = Vec::new();
+        for r in &runs {
+            files.push(r.bag.clone());
+            files.extend(r.perturbation.clone());
+            if let Some(v) = &r.views {
+                files.push(v.clone());
+                files.extend(view_bags(v)?);
+            }
+        }
         Ok((runs, files))
     })?;
     let frames: usize = done.summary.iter().map(|r| r.frames).sum();
@@ -45,16 +53,30 @@ pub fn stage(runner: &Runner, name: &str, args: &SimulateArgs) -> anyhow::Result
     Ok(done)
 }
 
+/// The view bags a `views.json` names (beside it).
+///
+/// # Errors
+/// When the file cannot be read or is malformed.
+pub fn view_bags(views_json: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let record: ViewsFile = serde_json::from_str(&read_text(views_json)?)
+        .with_context(|| format!("{}: malformed", views_json.display()))?;
+    let dir = views_json.parent().unwrap_or_else(|| Path::new("."));
+    Ok(record.bags.iter().map(|b| dir.join(b)).collect())
+}
+
 /// One recorded drive of a simulate stage: the bag and its content hash, and the perturbation
 /// record with its hash when the drive was perturbed.
 #[derive(Debug, Clone)]
 pub struct Drive {
     /// The bag.
-    pub bag: std::path::PathBuf,
+    pub bag: PathBuf,
     /// Its hash (as [`Done::hashes`]).
     pub hash: String,
     /// `<bag>.perturbation.json` and its hash.
-    pub perturbation: Option<(std::path::PathBuf, String)>,
+    pub perturbation: Option<(PathBuf, String)>,
+    /// `<bag>.views.json` and the hashes of it and of every view bag, when the drive has
+    /// extra views.
+    pub views: Option<(PathBuf, Vec<String>)>,
 }
 
 /// The drives of a finished simulate stage.
@@ -62,7 +84,7 @@ pub struct Drive {
 /// # Errors
 /// When a drive's file is not among the stage's outputs.
 pub fn drives(done: &Done<Vec<RunSummary>>) -> anyhow::Result<Vec<Drive>> {
-    let rel = |p: &std::path::Path| -> anyhow::Result<String> {
+    let rel = |p: &Path| -> anyhow::Result<String> {
         Ok(p.strip_prefix(&done.dir)
             .with_context(|| format!("{} is outside {}", p.display(), done.dir.display()))?
             .to_string_lossy()
@@ -75,10 +97,21 @@ pub fn drives(done: &Done<Vec<RunSummary>>) -> anyhow::Result<Vec<Drive>> {
                 Some(p) => Some((p.clone(), done.hash_of(&rel(p)?)?)),
                 None => None,
             };
+            let views = match &r.views {
+                Some(v) => {
+                    let mut hashes = vec![done.hash_of(&rel(v)?)?];
+                    for b in view_bags(v)? {
+                        hashes.push(done.hash_of(&rel(&b)?)?);
+                    }
+                    Some((v.clone(), hashes))
+                }
+                None => None,
+            };
             Ok(Drive {
                 bag: r.bag.clone(),
                 hash: done.hash_of(&rel(&r.bag)?)?,
                 perturbation,
+                views,
             })
         })
         .collect()

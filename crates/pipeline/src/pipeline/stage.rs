@@ -43,7 +43,7 @@ pub struct OutputFile {
 }
 
 /// What made a stage's outputs (recorded in `stage.json`, shown when they are reused).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MadeBy {
     /// `ssil --version`.
     pub ssil_version: String,
@@ -51,6 +51,10 @@ pub struct MadeBy {
     pub code: String,
     /// The git commit of the build, with `-dirty` when tracked files differed from it.
     pub git: Option<String>,
+    /// Wall time of the stage's run, seconds (this run only: a resumed stage counts from its
+    /// resumption).
+    #[serde(default)]
+    pub wall_s: Option<f64>,
 }
 
 impl MadeBy {
@@ -59,6 +63,7 @@ impl MadeBy {
             ssil_version: env!("CARGO_PKG_VERSION").to_owned(),
             code: fingerprint.hex.clone(),
             git: git_describe(),
+            wall_s: None,
         }
     }
 }
@@ -287,6 +292,18 @@ pub struct Runner {
     /// Output hashes of stages forced or (in a dry run) stale: whoever reads them is too.
     tainted: Mutex<BTreeSet<String>>,
     rebuild_matched: AtomicBool,
+    times: Mutex<Vec<StageTime>>,
+}
+
+/// How long one stage of a run took.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageTime {
+    /// The stage's name.
+    pub name: String,
+    /// Whether this run reused it.
+    pub cached: bool,
+    /// Its wall time when it was made, seconds (`None`: made by code that did not record it).
+    pub wall_s: Option<f64>,
 }
 
 impl Runner {
@@ -300,7 +317,17 @@ impl Runner {
             dry_run,
             tainted: Mutex::new(BTreeSet::new()),
             rebuild_matched: AtomicBool::new(false),
+            times: Mutex::new(Vec::new()),
         }
+    }
+
+    /// Every stage this run went through so far, in order, with its wall time.
+    #[must_use]
+    pub fn times(&self) -> Vec<StageTime> {
+        self.times
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
     }
 
     /// Whether this is a dry run (nothing runs; statuses are printed).
@@ -346,6 +373,31 @@ impl Runner {
     /// # Errors
     /// What the body returns, or a file error naming the path.
     pub fn run<T, F>(
+        &self,
+        name: &str,
+        config: &impl Serialize,
+        inputs: &[String],
+        body: F,
+    ) -> anyhow::Result<Done<T>>
+    where
+        T: Serialize + DeserializeOwned,
+        F: FnOnce(&StageCtx) -> anyhow::Result<(T, Vec<PathBuf>)>,
+    {
+        let done = self.run_stage(name, config, inputs, body)?;
+        if !done.stale {
+            self.times
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .push(StageTime {
+                    name: name.to_owned(),
+                    cached: done.cached,
+                    wall_s: done.made_by.as_ref().and_then(|m| m.wall_s),
+                });
+        }
+        Ok(done)
+    }
+
+    fn run_stage<T, F>(
         &self,
         name: &str,
         config: &impl Serialize,
@@ -407,7 +459,9 @@ impl Runner {
             dir: dir.clone(),
             resuming,
         };
+        let started = std::time::Instant::now();
         let (summary, files) = body(&ctx).with_context(|| format!("stage {name}"))?;
+        let wall_s = started.elapsed().as_secs_f64();
         let mut outputs = Vec::with_capacity(files.len());
         for f in files {
             let rel = f.strip_prefix(&dir).with_context(|| {
@@ -424,7 +478,10 @@ impl Runner {
                 blake3,
             });
         }
-        let made_by = MadeBy::now(&fingerprint);
+        let made_by = MadeBy {
+            wall_s: Some(wall_s),
+            ..MadeBy::now(&fingerprint)
+        };
         let manifest = Manifest {
             stage: name.to_owned(),
             key,
@@ -470,19 +527,13 @@ pub fn say<T>(stage: &str, done: &Done<T>, line: &str) {
         _ => String::new(),
     };
     tracing::info!(stage, cached = done.cached, "{line}");
-    #[allow(clippy::print_stderr)] // the pipeline's stage summaries
-    {
-        eprintln!("[{tag:>6}] {stage}{by}: {line}");
-    }
+    crate::fsio::say_line(&format!("[{tag:>6}] {stage}{by}: {line}"));
 }
 
 /// `[  redo] name: why` on stderr (and in the log).
 fn say_status(tag: &str, name: &str, why: &str) {
     tracing::info!(stage = name, status = tag, "{why}");
-    #[allow(clippy::print_stderr)] // the pipeline's stage statuses
-    {
-        eprintln!("[{tag:>6}] {name}: {why}");
-    }
+    crate::fsio::say_line(&format!("[{tag:>6}] {name}: {why}"));
 }
 
 /// Why the stage in `dir` is not done with `key`, or the done stage.
