@@ -83,18 +83,9 @@ pub struct PipelineArgs {
     /// Run nothing: list every stage as cached, stale (and why) or not yet run.
     #[arg(long, visible_alias = "list")]
     pub dry_run: bool,
-    /// Stop as if interrupted after this many training steps (shows and tests resuming; the
-    /// models then run one at a time).
+    /// Stop as if interrupted after this many training steps (shows and tests resuming).
     #[arg(long, hide = true)]
     pub interrupt_after_steps: Option<u64>,
-    /// Independent stages run this many at once (drives, models); the outputs are the same
-    /// for any value. Default: the machine's cores.
-    #[arg(long, default_value_t = default_jobs())]
-    pub jobs: usize,
-}
-
-fn default_jobs() -> usize {
-    std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
 }
 
 /// What the data stages produced.
@@ -167,14 +158,9 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         }
     });
     let started = Instant::now();
-    let jobs = if args.interrupt_after_steps.is_some() {
-        1
-    } else {
-        args.jobs.max(1)
-    };
 
     let data = match (args.dataset, &args.root) {
-        (None, _) => synthetic(&cfg, runner, jobs)?,
+        (None, _) => synthetic(&cfg, runner)?,
         (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, runner)?,
         (Some(_), None) => anyhow::bail!("--dataset needs --root"),
     };
@@ -198,10 +184,10 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         .collect::<anyhow::Result<Vec<_>>>()?;
     let test_table = FrameTable::concat(&test_tables)?;
     let test_hashes: Vec<String> = data.test.iter().flat_map(Done::hashes).collect();
-    // One chain per model (train → open loop → closed loop), `--jobs` of them at once; the
-    // expert's closed loop is one more. The drive MCAP is recorded for the first SSIL model.
+    // One chain per model (train → open loop → closed loop), one after another: run two at once
+    // on 2 cores, each PilotNet step took 4× as long (495 against 125 ms). The drive MCAP is
+    // recorded for the first SSIL model.
     let first_ssil = cfg.models.iter().position(|m| m.supervision == Supervision::Ssil);
-    let chains: Vec<Option<usize>> = (0..cfg.models.len()).map(Some).chain([None]).collect();
     let ctx = ModelCtx {
         cfg: &cfg,
         runner,
@@ -210,29 +196,20 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
         test_table: &test_table,
         test_hashes: &test_hashes,
     };
-    let mut results = in_parallel(jobs, &chains, |_, chain| match chain {
-        Some(i) => model_chain(&ctx, *i, first_ssil == Some(*i)).map(Chain::Model),
-        None => match &data.plans {
-            Some(plans) => {
-                let (test, diag) =
-                    closed_loops(runner, "expert", None, &[], plans, &data.vehicle.name, false)?;
-                Ok(Chain::Expert(Some(test), diag))
-            }
-            None => Ok(Chain::Expert(None, None)),
-        },
-    })?;
-    let (expert, expert_training_town) = match results.pop() {
-        Some(Chain::Expert(test, diag)) => (test, diag),
-        _ => (None, None),
-    };
     let mut models = Vec::new();
     let mut trained_files = Vec::new();
-    for r in results {
-        if let Chain::Model(m) = r {
-            trained_files.push((m.spec, m.model_file.clone(), m.model_hash.clone()));
-            models.push(m.result);
-        }
+    for i in 0..cfg.models.len() {
+        let m = model_chain(&ctx, i, first_ssil == Some(i))?;
+        trained_files.push((m.spec, m.model_file.clone(), m.model_hash.clone()));
+        models.push(m.result);
     }
+    let (expert, expert_training_town) = match &data.plans {
+        Some(plans) => {
+            let (test, diag) = closed_loops(runner, "expert", None, &[], plans, &data.vehicle.name, false)?;
+            (Some(test), diag)
+        }
+        None => (None, None),
+    };
 
     let feature_learning = match (&data.plans, cfg.feature_learning.enabled) {
         (Some((test_plan, _)), true) => Some(feature_learning(&cfg, runner, test_plan, &trained_files)?),
@@ -295,13 +272,6 @@ struct ModelDone {
     model_file: PathBuf,
     model_hash: Vec<String>,
     result: report::ModelResult,
-}
-
-/// What a chain of stages produced: a model's, or the expert's closed loops.
-#[allow(clippy::large_enum_variant)] // one value per model
-enum Chain {
-    Model(Box<ModelDone>),
-    Expert(Option<drive::ClosedLoopSummary>, Option<drive::ClosedLoopSummary>),
 }
 
 /// Model `i` of the configuration: train, open loop, closed loop (recording the drive MCAP
@@ -387,53 +357,8 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Box<M
     }))
 }
 
-/// `f` on every item, up to `jobs` at once, the results in the items' order. After a failure
-/// no further item starts; the first failure (in item order) is returned. With one job it runs
-/// in the calling thread.
-fn in_parallel<T, R, F>(jobs: usize, items: &[T], f: F) -> anyhow::Result<Vec<R>>
-where
-    T: Sync,
-    R: Send,
-    F: Fn(usize, &T) -> anyhow::Result<R> + Sync,
-{
-    if jobs <= 1 || items.len() <= 1 {
-        return items.iter().enumerate().map(|(i, t)| f(i, t)).collect();
-    }
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let slots: Vec<std::sync::Mutex<Option<anyhow::Result<R>>>> =
-        items.iter().map(|_| std::sync::Mutex::new(None)).collect();
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.min(items.len()) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(item) = items.get(i) else { break };
-                    let r = f(i, item);
-                    let failed = r.is_err();
-                    *slots[i].lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(r);
-                    if failed {
-                        next.store(items.len(), Ordering::SeqCst);
-                        break;
-                    }
-                }
-            });
-        }
-    });
-    let mut out = Vec::with_capacity(items.len());
-    for slot in slots {
-        match slot
-            .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-        {
-            Some(r) => out.push(r?),
-            None => anyhow::bail!("a parallel stage was not run after an earlier failure"),
-        }
-    }
-    Ok(out)
-}
-
 /// Stages 1–3 on the synthetic world.
-fn synthetic(cfg: &PipelineConfig, runner: &Runner, jobs: usize) -> anyhow::Result<Prepared> {
+fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> {
     let s = &cfg.simulate;
     // The simulated vehicle; its labels use the same parameters.
     let vehicle = VehicleParams::audi_q7_etron();
@@ -450,54 +375,33 @@ fn synthetic(cfg: &PipelineConfig, runner: &Runner, jobs: usize) -> anyhow::Resu
         view_every: s.view_every,
         out: PathBuf::new(),
     };
-    // The training towns and the test town (the last), `jobs` at once.
-    let towns: Vec<(&String, bool)> = s
-        .train_towns
-        .iter()
-        .map(|t| (t, true))
-        .chain([(&s.test_town, false)])
-        .collect();
-    let mut recorded = in_parallel(jobs, &towns, |_, &(town, training)| {
-        let args = if training {
-            sim(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams, true)
-        } else {
-            sim(town, 1, s.test_seconds, 0, false)
-        };
-        simulate::drives(&simulate::stage(
-            runner,
-            &format!("simulate/{}", stem(town)),
-            &args,
-        )?)
-    })?;
-    let test_drive = recorded
-        .pop()
-        .and_then(|d| d.into_iter().next())
+    // One after another: the simulator and the odometry already keep every core busy (run two
+    // at once on 2 cores, each took twice as long).
+    let mut drives = Vec::new();
+    for town in &s.train_towns {
+        let args = sim(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams, true);
+        let d = simulate::stage(runner, &format!("simulate/{}", stem(town)), &args)?;
+        drives.extend(simulate::drives(&d)?);
+    }
+    let test = simulate::stage(
+        runner,
+        &format!("simulate/{}", stem(&s.test_town)),
+        &sim(&s.test_town, 1, s.test_seconds, 0, false),
+    )?;
+    let test_drive = simulate::drives(&test)?
+        .into_iter()
+        .next()
         .context("the test town recorded no drive")?;
-    let drives: Vec<_> = recorded.into_iter().flatten().collect();
 
-    // Per drive: labels and frames; the test drive's frames last.
-    let all: Vec<(&simulate::Drive, bool)> = drives
-        .iter()
-        .map(|d| (d, true))
-        .chain([(&test_drive, false)])
-        .collect();
-    let mut prepared = in_parallel(jobs, &all, |_, &(drive, training)| {
+    let mut train = Vec::new();
+    for drive in &drives {
         let scene = stem(&drive.bag.to_string_lossy());
-        if !training {
-            return Ok((
-                None,
-                samples::bag_frames_stage(runner, &scene, drive, Reference::Camera)?,
-            ));
-        }
         let labels = labels::bag_stage(runner, &format!("labels/{scene}"), drive, &cfg.labels, &vehicle)?;
         let frames = samples::bag_frames_stage(runner, &scene, drive, Reference::Lidar)?;
-        Ok((Some((scene, labels)), frames))
-    })?;
-    let test_frames = prepared.pop().context("no test frames")?.1;
-    let train = prepared
-        .into_iter()
-        .filter_map(|(l, f)| l.map(|(scene, labels)| (scene, labels, f)))
-        .collect();
+        train.push((scene, labels, frames));
+    }
+    let test_scene = stem(&test_drive.bag.to_string_lossy());
+    let test_frames = samples::bag_frames_stage(runner, &test_scene, &test_drive, Reference::Camera)?;
     let plans = closed_loop_plans(cfg)?;
     Ok(Prepared {
         train,
@@ -809,37 +713,4 @@ fn feature_learning(
         sil_small,
         ssil_features_new_head: ssil_head,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn in_parallel_keeps_the_items_order_and_returns_the_first_failure() {
-        let items: Vec<u64> = (0..40).collect();
-        for jobs in [1, 2, 5] {
-            let out = in_parallel(jobs, &items, |i, x| {
-                // Uneven work, so the items finish out of order.
-                std::thread::sleep(std::time::Duration::from_millis((x * 7) % 5));
-                Ok((i, x * x))
-            })
-            .expect("all succeed");
-            assert_eq!(
-                out,
-                items.iter().map(|x| (*x as usize, x * x)).collect::<Vec<_>>()
-            );
-            let err = in_parallel(jobs, &items, |_, x| {
-                if *x == 3 || *x == 30 {
-                    anyhow::bail!("item {x} failed")
-                }
-                Ok(*x)
-            })
-            .expect_err("a failure");
-            assert!(
-                err.to_string().contains("item 3 failed"),
-                "{err} with {jobs} jobs"
-            );
-        }
-    }
 }
