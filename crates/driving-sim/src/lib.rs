@@ -18,7 +18,10 @@
 //!   at 25 m/s is 1.35× the kinematic bicycle's), a rate-limited and lagging steering actuator,
 //!   and collisions through rapier's shape queries;
 //! - perturbs the expert's steering with CIL-style pulses for data collection, so recordings
-//!   hold recoveries ([`perturbation`]);
+//!   hold recoveries ([`perturbation`]), and renders extra camera views shifted and turned off
+//!   the recorded pose with the expert's command from there, PilotNet-style ([`views`]);
+//! - builds procedural variants of the built-in towns (`town01-v3`: a new layout seed and
+//!   another palette of the same split, [`TownSpec::builtin_or_variant`]);
 //! - moves traffic along lanes with car following and junction arbitration;
 //! - scores closed-loop drives of a [`Policy`] with the leaderboard's criteria and formulas
 //!   ([`criteria`], [`scoring`], [`closed_loop`]).

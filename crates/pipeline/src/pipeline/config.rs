@@ -387,7 +387,7 @@ impl PipelineConfig {
                     ..FeatureLearningSettings::default()
                 },
             },
-            // ≤ 20 minutes on 2 cores: both backbones with CACA, SIL and SSIL.
+            // Both backbones with CACA, SIL and SSIL: 35–45 min on 2 cores (target 20; see the README).
             "quick" => Self {
                 seed: 1,
                 simulate: SimulateSettings {
