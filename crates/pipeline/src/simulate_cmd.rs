@@ -45,7 +45,7 @@ pub struct SimulateArgs {
     pub perturb: bool,
     /// Extra camera views per augmented frame, rendered off the recorded pose (0.3–1.0 m
     /// left or right, up to ±6° of yaw), each with the expert's command from there; view `j` of
-    /// every augmented frame goes into `<town>-s<seed>-r<route>.view<j>.mcap` and
+    /// every augmented frame goes into `<town>-s<seed>-r<route>.views/view<j>.mcap` and
     /// `<…>.views.json` lists their frames and offsets. 0: none.
     #[arg(long, default_value_t = 0)]
     #[serde(skip_serializing_if = "is_zero")]
@@ -96,13 +96,14 @@ pub struct RunSummary {
     pub views: Option<PathBuf>,
 }
 
-/// `<bag stem>.views.json`: the extra views of a drive. Bag `bags[j]` holds view `j` of every
+/// `<bag stem>.views.json`: the extra views of a drive. Bag `bags[j]` (a path relative to this
+/// file's folder, `<bag stem>.views/view<j>.mcap`) holds view `j` of every
 /// augmented frame, as camera-only frames at the recorded frame's time with the expert's
 /// command from the view's pose; `frames[n]` is the recorded frame of the bags' `n`-th frame
 /// and `offsets[j][n]` its view's offset.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ViewsFile {
-    /// The view bags (file names beside this file).
+    /// The view bags (paths relative to this file's folder).
     pub bags: Vec<String>,
     /// The recorded frame (index in the drive's bag) of each view frame.
     pub frames: Vec<usize>,
@@ -208,9 +209,16 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
         // Encoding and compressing frame n overlaps with simulating frame n + 1.
         let mut writer = BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?;
+        // In a folder of their own, so that a folder of drives read as a dataset
+        // (`--dataset synthetic --root OUT`) holds only the drives.
+        let view_dir_name = format!("{name}-s{}-r{r}.views", args.seed);
         let view_bags: Vec<PathBuf> = (0..args.views)
-            .map(|j| args.out.join(format!("{name}-s{}-r{r}.view{j}.mcap", args.seed)))
+            .map(|j| args.out.join(&view_dir_name).join(format!("view{j}.mcap")))
             .collect();
+        if args.views > 0 {
+            let dir = args.out.join(&view_dir_name);
+            std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        }
         let mut view_writers = view_bags
             .iter()
             .map(|b| {
@@ -223,13 +231,8 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let mut views = ViewsFile {
-            bags: view_bags
-                .iter()
-                .map(|b| {
-                    b.file_name()
-                        .map(|f| f.to_string_lossy().into_owned())
-                        .unwrap_or_default()
-                })
+            bags: (0..args.views)
+                .map(|j| format!("{view_dir_name}/view{j}.mcap"))
                 .collect(),
             frames: Vec::new(),
             offsets: vec![Vec::new(); args.views],
