@@ -483,12 +483,6 @@ impl TownSpec {
         Ok(spec)
     }
 
-    /// Whether `name` is a built-in town or a variant of one ([`TownSpec::builtin_or_variant`]).
-    #[must_use]
-    pub fn is_builtin_or_variant(name: &str) -> bool {
-        Self::builtin_or_variant(name).is_ok()
-    }
-
     /// The half width of the paved road (lanes and shoulders), metres.
     #[must_use]
     pub fn road_half_width_m(&self) -> f64 {

@@ -276,7 +276,7 @@ struct ModelDone {
 
 /// Model `i` of the configuration: train, open loop, closed loop (recording the drive MCAP
 /// when `record`).
-fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Box<ModelDone>> {
+fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<ModelDone> {
     let (cfg, runner, data) = (c.cfg, c.runner, c.data);
     let spec = &cfg.models[i];
     let name = format!("train/{}", spec.name());
@@ -342,7 +342,7 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Box<M
         }
         None => (None, None),
     };
-    Ok(Box::new(ModelDone {
+    Ok(ModelDone {
         spec: *spec,
         model_file: model_file.clone(),
         model_hash,
@@ -354,7 +354,7 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Box<M
             closed_loop_training_town: closed_training_town,
             model_file,
         },
-    }))
+    })
 }
 
 /// Stages 1–3 on the synthetic world.
