@@ -27,7 +27,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use candle_core::Module;
 use common::{mse, randn};
 use cross_attention::{BlockConfig, CrossAttentionBlock, Linear, SelfAttentionBlock};
-use driving_net::{AdamW, AdamWConfig, Model, NetConfig, ParamStore};
+use driving_net::{AdamW, AdamWConfig, ConditioningConfig, Model, NetConfig, ParamStore};
 
 const WARMUP: usize = 3;
 
@@ -112,6 +112,34 @@ fn main() {
             time(steps, || {
                 let out = head.forward(&block.forward(&x, &ctx).unwrap()).unwrap();
                 opt.step(&mse(&out, &y).backward().unwrap(), 1e-4).unwrap();
+            }),
+        );
+    }
+
+    // the networks the quick preset trains, at its batch size
+    for (name, cfg) in [
+        (
+            "pilotnet_cpu_caca_train_step_b32",
+            NetConfig::pilotnet_cpu(ConditioningConfig::caca()),
+        ),
+        (
+            "transfuser_cpu_caca_train_step_b32",
+            NetConfig::transfuser_cpu(ConditioningConfig::caca()),
+        ),
+    ] {
+        let model = Model::new(&cfg, 0).unwrap();
+        let mut opt = AdamW::new(model.params().vars().unwrap(), AdamWConfig::default());
+        let s = cfg.backbone.input();
+        let x = randn(&[32, s.channels, s.height, s.width], 7);
+        let y = randn(&[32, 1], 8);
+        let instr: Vec<usize> = (0..32).map(|i| i % 4).collect();
+        samples.insert(
+            name,
+            time(steps, || {
+                let grads = mse(&model.net().forward(&x, &instr).unwrap(), &y)
+                    .backward()
+                    .unwrap();
+                opt.step(&grads, 1e-4).unwrap();
             }),
         );
     }

@@ -387,7 +387,7 @@ impl PipelineConfig {
                     ..FeatureLearningSettings::default()
                 },
             },
-            // Both backbones with CACA, SIL and SSIL: 35–45 min on 2 cores (target 20; see the README).
+            // Both backbones with CACA, SIL and SSIL: 25–30 min on 2 cores (target 20; see the README).
             "quick" => Self {
                 seed: 1,
                 simulate: SimulateSettings {
@@ -397,7 +397,7 @@ impl PipelineConfig {
                     test_town: "town10".into(),
                     test_seconds: 60.0,
                     lidar_beams: 32,
-                    lidar_columns: 1024,
+                    lidar_columns: 512,
                     perturb: true,
                     views: 1,
                     view_every: 2,
@@ -408,7 +408,7 @@ impl PipelineConfig {
                     lead_frames: 2,
                 },
                 train: TrainSettings {
-                    epochs: 6,
+                    epochs: 4,
                     batch_size: 32,
                     lr: 3e-4,
                     warmup_steps: 20,
