@@ -183,8 +183,10 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
          accuracy against ground truth in the velodyne frame (Tr), from frame {from} on\n\
          the 0.205° vertical correction is both sides' KITTI default (KISS-ICP's KITTI loader applies it; so does \
          `ssil odometry --dataset kitti`); raw scans shown for reference\n\n\
-         | scans | side | median ms/scan | ours/KISS | RPE t (m/step) | RPE rot (deg/step) | RPE yaw (deg/step) | drift (%) |\n\
-         |---|---|---|---|---|---|---|---|\n",
+         what h2 sees: the per-step heading change's and chord's errors, and the k = 1 labels' front-wheel angle \
+         (Q7 preset) against the labels of the ground truth\n\n\
+         | scans | side | median ms/scan | ours/KISS | RPE t (m/step) | RPE rot (deg/step) | RPE yaw (deg/step) | chord (m/step) | label wheel RMSE (deg) | drift (%) |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
         data.display(),
         reps
     );
@@ -198,11 +200,13 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
         ] {
             let a = side.accuracy.as_ref().context("no accuracy")?;
             table.push_str(&format!(
-                "| {variant} | {name} | {:.1} | {ratio} | {:.4} | {:.4} | {:.4} | {:.3} |\n",
+                "| {variant} | {name} | {:.1} | {ratio} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.3} |\n",
                 median(side.times_ms.clone()),
                 num(a, "rpe_translation_m")?,
                 num(a, "rpe_rotation_deg")?,
                 num(a, "rpe_yaw_deg")?,
+                num(a, "chord_error_m")?,
+                num(a, "label_wheel_rmse_deg")?,
                 num(a, "drift_percent")?,
             ));
         }

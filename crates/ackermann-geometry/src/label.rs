@@ -28,6 +28,51 @@ pub struct AckermannConfig {
     /// metres (positive = right). Its position along the car does not matter for
     /// [`CurvatureForm::MidHeading`].
     pub sensor_offset_right_m: f64,
+    /// Which motion labels frame `i` (the paper: [`Estimator::Backward`]).
+    pub estimator: Estimator,
+    /// Actuator lag, seconds: the label of frame `i` is taken from the motion that starts this
+    /// long after it (the frame nearest in time to `t_i + lag_s`). 0 = none; needs times.
+    pub lag_s: f64,
+}
+
+/// Which motion the label of frame `i` describes (docs/labels.md, "Estimators").
+///
+/// A backward label describes the steering that was acting during the last `k` steps, itself
+/// the command of an earlier frame passed through the actuator's lag. Offline, the later poses
+/// are there, so the label can describe the motion that the command of frame `i` shapes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Estimator {
+    /// The motion `i − k → i` (the paper's h2).
+    #[default]
+    Backward,
+    /// The motion `i − k → i + k`, centred on the frame.
+    Centred,
+    /// The motion `i → i + k`.
+    Forward,
+}
+
+impl Estimator {
+    /// Every estimator, in the order reports list them.
+    pub const ALL: [Self; 3] = [Self::Backward, Self::Centred, Self::Forward];
+
+    /// `backward`, `centred` or `forward`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Backward => "backward",
+            Self::Centred => "centred",
+            Self::Forward => "forward",
+        }
+    }
+
+    /// The frames `(before, after)` the anchor frame that the motion spans.
+    fn span(self, k: usize) -> (usize, usize) {
+        match self {
+            Self::Backward => (k, 0),
+            Self::Centred => (k, k),
+            Self::Forward => (0, k),
+        }
+    }
 }
 
 impl Default for AckermannConfig {
@@ -39,6 +84,8 @@ impl Default for AckermannConfig {
             curvature_form: CurvatureForm::MidHeading,
             wheel_model: WheelAngleModel::RearAtan,
             sensor_offset_right_m: 0.0,
+            estimator: Estimator::Backward,
+            lag_s: 0.0,
         }
     }
 }
@@ -71,6 +118,11 @@ pub enum LabelStatus {
         /// The temporal interval.
         k: usize,
     },
+    /// The trajectory ends before the motion the estimator (and the lag) asks for.
+    NoSuccessor {
+        /// The temporal interval.
+        k: usize,
+    },
     /// The step was too short for the heading change to mean anything.
     Stationary {
         /// Planar chord length of the step, metres.
@@ -100,6 +152,10 @@ impl fmt::Display for LabelStatus {
             Self::Valid => Ok(()),
             Self::Clamped { l_wb_kappa } => write!(f, "clamped: |l_wb*kappa| = {:.3} > 1", l_wb_kappa.abs()),
             Self::NoPredecessor { k } => write!(f, "no predecessor: frame < k = {k}"),
+            Self::NoSuccessor { k } => write!(
+                f,
+                "no successor: the trajectory ends within k = {k} (and the lag)"
+            ),
             Self::Stationary { step_m } => write!(f, "stationary: step {step_m:.3} m below the minimum"),
             Self::Sideways { slip_rad } => {
                 write!(
@@ -164,6 +220,12 @@ impl AckermannConfig {
                 "sensor_offset_right_m must be finite".into(),
             ));
         }
+        if !(self.lag_s.is_finite() && self.lag_s >= 0.0) {
+            return Err(LabelError::InvalidConfig(format!(
+                "lag_s = {} must be ≥ 0",
+                self.lag_s
+            )));
+        }
         Ok(())
     }
 }
@@ -211,16 +273,51 @@ impl Step {
 pub(crate) fn steps(trajectory: &Trajectory, axes: AxisConvention, k: usize) -> Vec<Option<Step>> {
     let poses = trajectory.poses();
     (0..poses.len())
-        .map(|i| {
-            let j = i.checked_sub(k)?;
-            let (t_x_m, t_y_m, yaw_cw_rad) = planar_yaw_rad(&(poses[j].inverse() * poses[i]), axes);
-            Some(Step {
-                t_x_m,
-                t_y_m,
-                yaw_cw_rad,
-            })
-        })
+        .map(|i| i.checked_sub(k).map(|j| step_between(poses, axes, j, i)))
         .collect()
+}
+
+/// The planar step `from → to` of `poses`, in SSIL axes.
+fn step_between(poses: &[spatial::Pose], axes: AxisConvention, from: usize, to: usize) -> Step {
+    let (t_x_m, t_y_m, yaw_cw_rad) = planar_yaw_rad(&(poses[from].inverse() * poses[to]), axes);
+    Step {
+        t_x_m,
+        t_y_m,
+        yaw_cw_rad,
+    }
+}
+
+/// Per frame `i`, the frame whose motion labels it: `i` itself without a lag, else the frame
+/// nearest in time to `t_i + lag_s` (`None` past the trajectory's end, by more than half its
+/// last frame period).
+fn anchors(timestamps: Option<&[Timestamp]>, n: usize, lag_s: f64) -> Result<Vec<Option<usize>>, LabelError> {
+    if lag_s == 0.0 {
+        return Ok((0..n).map(Some).collect());
+    }
+    let ts = timestamps
+        .ok_or_else(|| LabelError::InvalidConfig(format!("lag_s = {lag_s} needs a trajectory with times")))?;
+    #[allow(clippy::cast_possible_truncation)]
+    let lag_ns = (lag_s * 1e9).round() as i64;
+    let half_last_ns = match ts {
+        [.., a, b] => (*b - *a) / 2,
+        _ => 0,
+    };
+    Ok((0..n)
+        .map(|i| {
+            let target = ts[i].as_nanos() + lag_ns;
+            let after = ts.partition_point(|t| t.as_nanos() < target);
+            if after == n {
+                return (target - ts[n - 1].as_nanos() <= half_last_ns).then_some(n - 1);
+            }
+            // `after > i` since the lag is positive; pick the nearer of it and its predecessor.
+            let before = after - 1;
+            if after > i && target - ts[before].as_nanos() < ts[after].as_nanos() - target {
+                Some(before)
+            } else {
+                Some(after)
+            }
+        })
+        .collect())
 }
 
 /// Seconds between frames `j` and `i` of a trajectory, if it has times.
@@ -243,10 +340,13 @@ pub fn ackermann_labels(
     config.validate()?;
     vehicle.validate().map_err(LabelError::InvalidConfig)?;
     let timestamps = trajectory.timestamps();
-    let labels = steps(trajectory, axes, config.k)
+    let anchors = anchors(timestamps, trajectory.len(), config.lag_s)?;
+    let poses = trajectory.poses();
+    let (before, after) = config.estimator.span(config.k);
+    let labels = anchors
         .into_iter()
         .enumerate()
-        .map(|(i, step)| {
+        .map(|(i, anchor)| {
             let mut label = Label {
                 frame: i,
                 timestamp: timestamps.map(|ts| ts[i]),
@@ -254,10 +354,18 @@ pub fn ackermann_labels(
                 wheel_angle_rad: None,
                 steering_wheel_angle_rad: None,
                 speed_mps: None,
-                status: LabelStatus::NoPredecessor { k: config.k },
+                status: LabelStatus::NoSuccessor { k: config.k },
             };
-            let Some(step) = step else { return label };
-            label.speed_mps = dt_s(timestamps, i - config.k, i).map(|dt| step.signed_arc_length_m() / dt);
+            let Some(anchor) = anchor.filter(|a| a + after < poses.len()) else {
+                return label;
+            };
+            let Some(from) = anchor.checked_sub(before) else {
+                label.status = LabelStatus::NoPredecessor { k: config.k };
+                return label;
+            };
+            let to = anchor + after;
+            let step = step_between(poses, axes, from, to);
+            label.speed_mps = dt_s(timestamps, from, to).map(|dt| step.signed_arc_length_m() / dt);
             let chord = step.chord_m();
             if chord < config.min_step_m {
                 label.status = LabelStatus::Stationary { step_m: chord };
@@ -290,4 +398,40 @@ pub fn ackermann_labels(
         })
         .collect();
     Ok(labels)
+}
+
+/// How far two label sequences of the same frames are apart (for example the labels of an
+/// odometry estimate against those of the ground truth).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LabelRmse {
+    /// Front-wheel angle RMSE, rad.
+    pub wheel_rad: f64,
+    /// Steering-wheel angle RMSE, rad.
+    pub steering_rad: f64,
+    /// Frames where both labels are valid.
+    pub frames: usize,
+}
+
+/// The RMSE of `a` against `b` over the frames where both are valid, paired by position;
+/// `None` when no frame is.
+#[must_use]
+pub fn label_rmse(a: &[Label], b: &[Label]) -> Option<LabelRmse> {
+    let (mut wheel, mut steering, mut frames) = (0.0, 0.0, 0usize);
+    for (x, y) in a.iter().zip(b) {
+        if let (Some(wx), Some(wy), Some(sx), Some(sy)) = (
+            x.wheel_angle_rad,
+            y.wheel_angle_rad,
+            x.steering_wheel_angle_rad,
+            y.steering_wheel_angle_rad,
+        ) {
+            wheel += (wx - wy).powi(2);
+            steering += (sx - sy).powi(2);
+            frames += 1;
+        }
+    }
+    (frames > 0).then(|| LabelRmse {
+        wheel_rad: (wheel / frames as f64).sqrt(),
+        steering_rad: (steering / frames as f64).sqrt(),
+        frames,
+    })
 }

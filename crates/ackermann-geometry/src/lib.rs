@@ -31,10 +31,19 @@
 //! [`WheelAngleModel::PaperAsin`] keeps the paper's `δ = asin(l_wb κ)`, which is exact only when
 //! κ is the front-axle curvature; with a rear-axle κ it over-steers by `(l_wb κ)³/2`.
 //!
+//! # Which motion: the estimator
+//! The paper labels frame `i` from the motion `i − k → i` ([`Estimator::Backward`]): the
+//! steering that acted during the last `k` steps, which trails the command of frame `i` by the
+//! actuator's lag. Offline the later poses are there: [`Estimator::Centred`] uses `i − k → i + k`,
+//! [`Estimator::Forward`] `i → i + k`, and [`AckermannConfig::lag_s`] moves the motion's start a
+//! given time after the frame. Every estimator is exact on a circular arc; they differ where the
+//! curvature changes.
+//!
 //! # Guards
 //! Labels are values with a [`LabelStatus`]: a step shorter than
 //! [`AckermannConfig::min_step_m`] is `Stationary` (heading noise would dominate), a frame with
-//! no predecessor is `NoPredecessor`, a chord far off the heading is `Sideways` (not a rolling
+//! no predecessor is `NoPredecessor` (one whose motion runs past the trajectory's end
+//! `NoSuccessor`), a chord far off the heading is `Sideways` (not a rolling
 //! car: an odometry glitch), and `|l_wb κ| > 1` is clamped and flagged `Clamped` (still usable,
 //! but suspicious). No label is NaN; non-finite input is an error.
 //!
@@ -57,7 +66,9 @@ pub use geometry::{
     wheel_angle_from_curvature,
 };
 pub use kinematics::{Kinematics, kinematics};
-pub use label::{AckermannConfig, Label, LabelError, LabelStatus, ackermann_labels};
+pub use label::{
+    AckermannConfig, Estimator, Label, LabelError, LabelRmse, LabelStatus, ackermann_labels, label_rmse,
+};
 pub use pid::{AimPoint, PidConfig, PidController, pid_labels};
 pub use recovery::{Lookahead, ViewOffset, lookahead_points, pursuit_curvature, view_label};
 pub use vehicle::{SteeringOutput, VehicleParams};

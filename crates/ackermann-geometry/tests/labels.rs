@@ -2,8 +2,8 @@
 #![allow(missing_docs, clippy::unwrap_used)]
 
 use ackermann_geometry::{
-    AckermannConfig, AimPoint, CurvatureForm, Label, LabelStatus, PidConfig, VehicleParams, ackermann_labels,
-    arc_motion, kinematics, pid_labels,
+    AckermannConfig, AimPoint, CurvatureForm, Estimator, Label, LabelStatus, PidConfig, VehicleParams,
+    ackermann_labels, arc_motion, kinematics, pid_labels,
 };
 use approx::assert_relative_eq;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
@@ -377,5 +377,151 @@ proptest! {
         prop_assert_eq!(l.status, LabelStatus::Valid);
         prop_assert!((l.wheel_angle_rad.unwrap() - delta).abs() < 1e-7);
         prop_assert!((l.steering_wheel_angle_rad.unwrap() - 15.8 * delta).abs() < 2e-6);
+    }
+}
+
+/// `n` frames at 10 Hz of a rear axle driving `step_m` per frame: straight for `straight`
+/// frames, then on an arc of curvature `kappa` (sensor at `lidar_mount`, SSIL axes).
+fn straight_then_arc(kappa: f64, step_m: f64, straight: usize, n: usize) -> Trajectory {
+    let entry = far_start() * arc_motion(0.0, step_m * straight as f64);
+    let poses = (0..n)
+        .map(|i| {
+            let rear = if i <= straight {
+                far_start() * arc_motion(0.0, step_m * i as f64)
+            } else {
+                entry * arc_motion(kappa, step_m * (i - straight) as f64)
+            };
+            rear * lidar_mount()
+        })
+        .collect();
+    let stamps = (0..n)
+        .map(|i| Timestamp::from_nanos(i as i64 * 100_000_000))
+        .collect();
+    Trajectory::new(poses, Some(stamps)).unwrap()
+}
+
+fn with(estimator: Estimator, k: usize, lag_s: f64) -> AckermannConfig {
+    AckermannConfig {
+        k,
+        estimator,
+        lag_s,
+        ..AckermannConfig::default()
+    }
+}
+
+#[test]
+fn every_estimator_is_exact_on_an_arc_with_or_without_a_lag() {
+    let q7 = VehicleParams::audi_q7_etron();
+    for radius_m in [15.0, -40.0] {
+        let kappa = 1.0 / radius_m;
+        let traj = arc_trajectory(kappa, 0.8, 40, lidar_mount(), AxisConvention::Iso8855);
+        for estimator in Estimator::ALL {
+            for k in [1, 2, 4] {
+                for (lag_s, lag_frames) in [(0.0, 0), (0.2, 2), (0.31, 3)] {
+                    let labels =
+                        ackermann_labels(&traj, AxisConvention::Iso8855, &q7, &with(estimator, k, lag_s))
+                            .unwrap();
+                    let (before, after) = match estimator {
+                        Estimator::Backward => (k, 0),
+                        Estimator::Centred => (k, k),
+                        Estimator::Forward => (0, k),
+                    };
+                    for l in &labels {
+                        let anchor = l.frame + lag_frames;
+                        let expected = if anchor + after >= 40 {
+                            LabelStatus::NoSuccessor { k }
+                        } else if anchor < before {
+                            LabelStatus::NoPredecessor { k }
+                        } else {
+                            LabelStatus::Valid
+                        };
+                        assert_eq!(
+                            l.status, expected,
+                            "{estimator:?} k={k} lag={lag_s} frame {}",
+                            l.frame
+                        );
+                    }
+                    assert!(valid(&labels).count() >= 40 - (before + after + lag_frames));
+                    for l in valid(&labels) {
+                        assert_relative_eq!(l.curvature_per_m.unwrap(), kappa, max_relative = 1e-8);
+                        assert_relative_eq!(
+                            l.speed_mps.unwrap().abs(),
+                            8.0 * (radius_m * radius_m + 1.44f64).sqrt() / radius_m.abs(),
+                            max_relative = 1e-8
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn on_an_arc_entered_from_a_straight_forward_leads_backward_by_k_frames() {
+    let q7 = VehicleParams::audi_q7_etron();
+    let traj = straight_then_arc(1.0 / 18.0, 1.0, 15, 40);
+    let label = |estimator, k, lag_s| {
+        ackermann_labels(&traj, AxisConvention::Ssil, &q7, &with(estimator, k, lag_s))
+            .unwrap()
+            .into_iter()
+            .map(|l| l.steering_wheel_angle_rad)
+            .collect::<Vec<_>>()
+    };
+    for k in [1, 2, 4] {
+        let backward = label(Estimator::Backward, k, 0.0);
+        let forward = label(Estimator::Forward, k, 0.0);
+        let centred = label(Estimator::Centred, k, 0.0);
+        let backward_2k = label(Estimator::Backward, 2 * k, 0.0);
+        for i in 0..40 - k {
+            assert_eq!(forward[i], backward[i + k], "k={k} frame {i}");
+        }
+        for i in k..40 - k {
+            assert_eq!(centred[i], backward_2k[i + k], "k={k} frame {i}");
+        }
+        // The backward label only starts turning once the arc is under way: at the entry frame
+        // it still reads straight, where the forward label already turns.
+        assert_relative_eq!(backward[15].unwrap(), 0.0, epsilon = 1e-9);
+        assert!(forward[15].unwrap() > 0.1, "{:?}", forward[15]);
+        // A lag of m frame periods is the same label m frames on.
+        let lagged = label(Estimator::Forward, k, 0.3);
+        for i in 0..40 - k - 3 {
+            assert_eq!(lagged[i], forward[i + 3], "k={k} frame {i}");
+        }
+    }
+}
+
+#[test]
+fn a_lag_needs_times_and_must_not_be_negative() {
+    let q7 = VehicleParams::audi_q7_etron();
+    let traj = arc_trajectory(0.05, 1.0, 10, lidar_mount(), AxisConvention::Ssil);
+    let untimed = Trajectory::new(traj.poses().to_vec(), None).unwrap();
+    assert!(
+        ackermann_labels(
+            &untimed,
+            AxisConvention::Ssil,
+            &q7,
+            &with(Estimator::Forward, 1, 0.2)
+        )
+        .is_err()
+    );
+    assert!(
+        ackermann_labels(
+            &untimed,
+            AxisConvention::Ssil,
+            &q7,
+            &with(Estimator::Forward, 1, 0.0)
+        )
+        .is_ok()
+    );
+    for bad in [-0.1, f64::NAN, f64::INFINITY] {
+        assert!(
+            ackermann_labels(
+                &traj,
+                AxisConvention::Ssil,
+                &q7,
+                &with(Estimator::Backward, 1, bad)
+            )
+            .is_err()
+        );
     }
 }

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use ackermann_geometry::{
-    AckermannConfig, AimPoint, CurvatureForm, Label, PidConfig, VehicleParams, WheelAngleModel,
+    AckermannConfig, AimPoint, CurvatureForm, Estimator, Label, PidConfig, VehicleParams, WheelAngleModel,
     ackermann_labels, pid_labels,
 };
 use anyhow::{Context as _, bail};
@@ -89,6 +89,27 @@ pub enum WheelModel {
     Asin,
 }
 
+/// Which motion labels frame i (docs/labels.md, "Estimators").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EstimatorArg {
+    /// The motion i-k → i: the steering that acted during the last k steps (the paper's).
+    Backward,
+    /// The motion i-k → i+k, centred on the frame.
+    Centred,
+    /// The motion i → i+k: the steering that shapes the next k steps.
+    Forward,
+}
+
+impl From<EstimatorArg> for Estimator {
+    fn from(e: EstimatorArg) -> Self {
+        match e {
+            EstimatorArg::Backward => Self::Backward,
+            EstimatorArg::Centred => Self::Centred,
+            EstimatorArg::Forward => Self::Forward,
+        }
+    }
+}
+
 /// Where the poses of a `--dataset` scene come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PosesFrom {
@@ -146,9 +167,16 @@ pub struct LabelArgs {
     /// Maximum front-wheel angle in degrees, for the PID baseline's scaling (default: the preset's, 35 for custom).
     #[arg(long)]
     pub max_wheel_angle_deg: Option<f64>,
-    /// Temporal interval k: frame i is labelled from poses i-k and i.
+    /// Temporal interval k: frame i is labelled from poses i-k and i (see --estimator).
     #[arg(long, default_value_t = 1)]
     pub k: usize,
+    /// Which motion labels frame i (Ackermann only): i-k → i, i-k → i+k or i → i+k.
+    #[arg(long, value_enum, default_value = "backward")]
+    pub estimator: EstimatorArg,
+    /// Actuator lag, seconds (Ackermann only; needs times): frame i is labelled from the motion
+    /// that starts this long after it.
+    #[arg(long, default_value_t = 0.0)]
+    pub lag_s: f64,
     /// Labelling method.
     #[arg(long, value_enum, default_value = "ackermann")]
     pub method: Method,
@@ -273,11 +301,18 @@ pub fn labels_for(
                     WheelModel::Atan => WheelAngleModel::RearAtan,
                     WheelModel::Asin => WheelAngleModel::PaperAsin,
                 },
+                estimator: args.estimator.into(),
+                lag_s: args.lag_s,
                 ..AckermannConfig::default()
             };
             ackermann_labels(trajectory, axes, &vehicle, &cfg)?
         }
         Method::Pid => {
+            if args.estimator != EstimatorArg::Backward || args.lag_s != 0.0 {
+                bail!(
+                    "--estimator and --lag-s are for --method ackermann; the PID baseline aims at future poses itself"
+                );
+            }
             let cfg = PidConfig {
                 aim: AimPoint::Distance {
                     min_distance_m: args.pid_aim_m,

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use ackermann_geometry::{AckermannConfig, Label, VehicleParams, ackermann_labels, label_rmse};
 use anyhow::{Context as _, bail};
 use clap::{Args, ValueEnum};
 use dataset::LidarScan;
@@ -10,11 +11,11 @@ use dataset_kitti::KittiSequence;
 use dataset_pcd::PcdDir;
 use lidar_odometry::{DeskewMode, FrameResult, Odometry, OdometryConfig, Residual};
 use serde::{Deserialize, Serialize};
-use spatial::metrics::{Delta, rpe};
+use spatial::metrics::{Delta, planar_step_errors, rpe};
 use spatial::{AxisConvention, Pose, Timestamp, Trajectory, text};
 
 use crate::fsio::{progress_bar, read_text, write_atomic};
-use crate::label_cmd::{Frame, PoseFormat};
+use crate::label_cmd::{Frame, PoseFormat, Vehicle, vehicle_from_flags};
 
 /// Datasets with LiDAR sweeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -497,6 +498,16 @@ pub struct EvalArgs {
     /// Evaluate from this frame on (KITTI 00's ground truth is off for frames 0–14).
     #[arg(long, default_value_t = 0)]
     pub from: usize,
+    /// Axes of the (mapped) sensor frame of both files: what the per-step yaw, chord and label
+    /// errors are measured in (KITTI velodyne and our odometry: iso).
+    #[arg(long, value_enum, default_value = "iso")]
+    pub frame: Frame,
+    /// The vehicle whose labels (backward Ackermann, interval `--k`) are compared.
+    #[arg(long, value_enum, default_value = "q7")]
+    pub vehicle: Vehicle,
+    /// Temporal interval of the compared labels.
+    #[arg(long, default_value_t = 1)]
+    pub k: usize,
 }
 
 /// Accuracy of an estimate against a reference, from frame `from` on.
@@ -508,8 +519,18 @@ pub struct EvalResult {
     pub rpe_translation_m: f64,
     /// RPE rotation RMSE per frame step, degrees.
     pub rpe_rotation_deg: f64,
-    /// RMSE of the yaw part of the per-step rotation error, degrees (what h2 uses).
+    /// RMSE of the per-step heading change's error (the planar yaw h2 uses), degrees.
     pub rpe_yaw_deg: f64,
+    /// RMSE of the per-step planar chord length's error (the other input of h2), metres.
+    pub chord_error_m: f64,
+    /// RMSE of the front-wheel angle of the labels from the estimate against the labels from
+    /// the reference (`--vehicle`, `--k`, frames where both are valid), degrees.
+    /// `null` when no frame has two valid labels.
+    pub label_wheel_rmse_deg: Option<f64>,
+    /// The same for the steering-wheel angle, degrees.
+    pub label_steering_rmse_deg: Option<f64>,
+    /// Frames whose two labels were both valid.
+    pub label_frames: usize,
     /// End-point error after re-anchoring at `from`, in % of the reference path length.
     pub drift_percent: f64,
     /// Reference path length, metres.
@@ -543,18 +564,36 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalResult> {
     if args.from + 2 > est.len() {
         bail!("--from {} leaves fewer than 2 frames", args.from);
     }
-    let (e, g) = (&est[args.from..], &reference[args.from..]);
+    let vehicle = vehicle_from_flags(args.vehicle, None, None, None)?;
+    evaluate_poses(
+        &est[args.from..],
+        &reference[args.from..],
+        args.frame.into(),
+        &vehicle,
+        args.k,
+    )
+}
+
+/// [`EvalResult`] of `e` against `g` (equal lengths ≥ 2, `world_from_sensor` in `axes`), with
+/// the labels of `vehicle` at interval `k`.
+pub fn evaluate_poses(
+    e: &[Pose],
+    g: &[Pose],
+    axes: AxisConvention,
+    vehicle: &VehicleParams,
+    k: usize,
+) -> anyhow::Result<EvalResult> {
     let r = rpe(e, g, Delta::Frames(1))?;
-    let yaw_sq: Vec<f64> = e
-        .windows(2)
-        .zip(g.windows(2))
-        .map(|(ew, gw)| {
-            let err = (ew[0].inverse() * ew[1]).inverse() * (gw[0].inverse() * gw[1]);
-            let m = err.rotation.to_rotation_matrix();
-            m[(1, 0)].atan2(m[(0, 0)]).to_degrees().powi(2)
-        })
-        .collect();
-    let rpe_yaw_deg = (yaw_sq.iter().sum::<f64>() / yaw_sq.len() as f64).sqrt();
+    let steps = planar_step_errors(e, g, axes)?;
+    let cfg = AckermannConfig {
+        k,
+        ..AckermannConfig::default()
+    };
+    let labels = |poses: &[Pose], what: &str| -> anyhow::Result<Vec<Label>> {
+        let traj = Trajectory::new(poses.to_vec(), None).with_context(|| format!("{what} poses"))?;
+        Ok(ackermann_labels(&traj, axes, vehicle, &cfg)?)
+    };
+    let agreement = label_rmse(&labels(e, "estimated")?, &labels(g, "reference")?);
     let last = e.len() - 1;
     let err = (e[0].inverse() * e[last]).inverse() * (g[0].inverse() * g[last]);
     let distance_m: f64 = g
@@ -565,7 +604,11 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalResult> {
         frames: e.len(),
         rpe_translation_m: r.translation_m.rmse,
         rpe_rotation_deg: r.rotation_deg.rmse,
-        rpe_yaw_deg,
+        rpe_yaw_deg: steps.yaw_deg.rmse,
+        chord_error_m: steps.chord_m.rmse,
+        label_wheel_rmse_deg: agreement.map(|a| a.wheel_rad.to_degrees()),
+        label_steering_rmse_deg: agreement.map(|a| a.steering_rad.to_degrees()),
+        label_frames: agreement.map_or(0, |a| a.frames),
         drift_percent: 100.0 * err.translation.vector.norm() / distance_m.max(1e-9),
         distance_m,
     })
@@ -579,4 +622,76 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&r)?);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// `n` poses whose every step is `step` (ISO axes: x forward, z up).
+    fn chain(step: Pose, n: usize) -> Vec<Pose> {
+        let mut p = Pose::from_parts(
+            Translation3::new(120.0, -40.0, 3.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7),
+        );
+        (0..n)
+            .map(|_| {
+                let out = p;
+                p *= step;
+                out
+            })
+            .collect()
+    }
+
+    fn step(forward_m: f64, yaw_left_rad: f64) -> Pose {
+        Pose::from_parts(
+            Translation3::new(forward_m, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_left_rad),
+        )
+    }
+
+    #[test]
+    fn a_perfect_estimate_of_a_rigid_motion_has_no_per_step_or_label_error() {
+        let q7 = VehicleParams::audi_q7_etron();
+        let truth = chain(step(1.1, 0.04), 30);
+        let r = evaluate_poses(&truth, &truth, AxisConvention::Iso8855, &q7, 1).expect("evaluates");
+        assert_eq!(r.frames, 30);
+        assert!(r.rpe_yaw_deg < 1e-9 && r.chord_error_m < 1e-9, "{r:?}");
+        assert!(
+            r.label_wheel_rmse_deg.expect("labels") < 1e-9 && r.label_steering_rmse_deg.expect("labels") < 1e-9,
+            "{r:?}"
+        );
+        assert_eq!(r.label_frames, 29);
+    }
+
+    #[test]
+    fn a_constant_yaw_bias_gives_the_predicted_label_error() {
+        let q7 = VehicleParams::audi_q7_etron();
+        let (s, eps) = (1.0, 0.2f64.to_radians());
+        let truth = chain(step(s, 0.0), 40);
+        // The estimate turns left by eps every step while the truth drives straight.
+        let estimate = chain(step(s, eps), 40);
+        let r = evaluate_poses(&estimate, &truth, AxisConvention::Iso8855, &q7, 1).expect("evaluates");
+        assert_relative_eq!(r.rpe_yaw_deg, 0.2, max_relative = 1e-9);
+        assert!(r.chord_error_m < 1e-9, "{r:?}");
+        // The mid-heading curvature of a step of chord s turning by eps: 2 tan(eps/2) / s.
+        let wheel = (q7.wheelbase_m * 2.0 * (eps / 2.0).tan() / s).atan();
+        assert_relative_eq!(
+            r.label_wheel_rmse_deg.expect("labels"),
+            wheel.to_degrees(),
+            max_relative = 1e-9
+        );
+        assert_relative_eq!(
+            r.label_steering_rmse_deg.expect("labels"),
+            (q7.steering_ratio * wheel).to_degrees(),
+            max_relative = 1e-9
+        );
+        // A chord that is 2 % long does not change the straight labels.
+        let long = chain(step(1.02 * s, 0.0), 40);
+        let r = evaluate_poses(&long, &truth, AxisConvention::Iso8855, &q7, 1).expect("evaluates");
+        assert_relative_eq!(r.chord_error_m, 0.02 * s, max_relative = 1e-9);
+        assert!(r.label_wheel_rmse_deg.expect("labels") < 1e-9);
+    }
 }

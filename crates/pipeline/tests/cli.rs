@@ -109,6 +109,69 @@ fn labels_a_kitti_right_turn_far_from_the_origin() {
 }
 
 #[test]
+fn forward_estimator_with_a_lag_labels_the_motion_ahead_and_needs_times() {
+    let dir = TempDir::new("forward");
+    let poses = dir.file("poses.txt", &kitti_right_turn(12));
+    let times = dir.file("times.txt", &times(12));
+    let out = dir.0.join("fwd.csv");
+    let args = |extra: &[&str]| {
+        let mut a = vec![
+            "label",
+            "--poses",
+            s(&poses),
+            "--frame",
+            "kitti-cam",
+            "--vehicle",
+            "q7",
+            "--estimator",
+            "forward",
+            "--out",
+            s(&out),
+        ];
+        a.extend_from_slice(extra);
+        a.into_iter().map(str::to_owned).collect::<Vec<_>>()
+    };
+    let run = |a: Vec<String>| ssil(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    // A lag needs times: a clear error, no file.
+    let o = run(args(&["--lag-s", "0.2"]));
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("needs a trajectory with times"));
+    assert!(!out.exists());
+    // With times: frames 0-8 look 0.2 s (2 frames) and 1 frame ahead; the last three have no successor.
+    let o = run(args(&["--lag-s", "0.2", "--times", s(&times)]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(&out).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 12);
+    for row in &rows[..9] {
+        assert_eq!(row[6], "true", "{row:?}");
+        let kappa: f64 = row[2].parse().unwrap();
+        assert!((kappa - 0.04).abs() < 1e-6, "{kappa}");
+    }
+    for row in &rows[9..] {
+        assert_eq!(row[6], "false");
+        assert!(row[7].starts_with("no successor"), "{row:?}");
+    }
+    // The PID baseline refuses both options.
+    let o = ssil(&[
+        "label",
+        "--poses",
+        s(&poses),
+        "--frame",
+        "kitti-cam",
+        "--vehicle",
+        "q7",
+        "--method",
+        "pid",
+        "--estimator",
+        "centred",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+}
+
+#[test]
 fn tum_input_and_pid_method() {
     let dir = TempDir::new("tum");
     // Straight along ISO x at 5 m/s: quaternion identity.

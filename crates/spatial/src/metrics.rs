@@ -3,7 +3,9 @@
 //! - [`ape`]: absolute pose error per frame, optionally after an SE(3) or Sim(3) [`umeyama`]
 //!   alignment of the estimated positions onto the reference positions;
 //! - [`rpe`]: relative pose error over a [`Delta`] in frames or metres of reference path;
-//! - [`kitti_segment_errors`]: the KITTI odometry segment metric (100–800 m, every 10th frame).
+//! - [`kitti_segment_errors`]: the KITTI odometry segment metric (100–800 m, every 10th frame);
+//! - [`planar_step_errors`]: what a pseudo labeller sees of each step, its planar heading change
+//!   and chord length.
 //!
 //! Poses are `world_from_sensor`; the estimate and the reference must have one pose per frame,
 //! in the same order. Rotation errors are angles in degrees (KITTI: degrees per metre).
@@ -323,6 +325,44 @@ pub fn rpe(estimate: &[Pose], reference: &[Pose], delta: Delta) -> Result<RpeRes
         translation_m: stats(&trans, 2, n)?,
         rotation_deg: stats(&rot, 2, n)?,
         pairs: pairs.len(),
+    })
+}
+
+/// The result of [`planar_step_errors`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanarStepErrors {
+    /// Error of the planar heading change of each step `i → i + 1` (wrapped to ±180°), degrees.
+    pub yaw_deg: Statistics,
+    /// Error of each step's planar chord length, metres (estimate − reference).
+    pub chord_m: Statistics,
+}
+
+/// Per-step errors of the two quantities a two-pose labeller reads (the planar heading change
+/// and the chord of [`crate::planar_yaw_rad`], poses in `axes`): the part of a trajectory error
+/// that reaches the labels, where RPE mixes in pitch, roll and lateral error.
+///
+/// # Errors
+/// [`MetricsError::LengthMismatch`]; [`MetricsError::TooFewPoses`] below two poses.
+pub fn planar_step_errors(
+    estimate: &[Pose],
+    reference: &[Pose],
+    axes: crate::AxisConvention,
+) -> Result<PlanarStepErrors, MetricsError> {
+    check_lengths(estimate.len(), reference.len())?;
+    let (yaw, chord): (Vec<f64>, Vec<f64>) = estimate
+        .windows(2)
+        .zip(reference.windows(2))
+        .map(|(e, g)| {
+            let (ex, ey, eyaw) = crate::planar_yaw_rad(&(e[0].inverse() * e[1]), axes);
+            let (gx, gy, gyaw) = crate::planar_yaw_rad(&(g[0].inverse() * g[1]), axes);
+            let pi = std::f64::consts::PI;
+            let dyaw = (eyaw - gyaw + pi).rem_euclid(2.0 * pi) - pi;
+            (dyaw.to_degrees(), ex.hypot(ey) - gx.hypot(gy))
+        })
+        .unzip();
+    Ok(PlanarStepErrors {
+        yaw_deg: stats(&yaw, 2, estimate.len())?,
+        chord_m: stats(&chord, 2, estimate.len())?,
     })
 }
 
@@ -688,6 +728,48 @@ mod tests {
             kitti_segment_errors(&short, &short),
             Err(MetricsError::TooShort { path_length_m: 50.0 })
         );
+    }
+
+    #[test]
+    fn planar_step_errors_read_the_heading_change_and_chord_and_wrap_the_yaw() {
+        // ISO axes (x forward, z up): steps of 1 m turning left by 0.5°; the estimate turns by
+        // 0.7° and drives 1.1 m. Pitch and roll of the estimate do not count.
+        let step =
+            |len: f64, yaw_deg: f64, pitch: f64| pose([len, 0.0, 0.0], 0.0, pitch, yaw_deg.to_radians());
+        let chain = |s: Pose, n: usize| -> Vec<Pose> {
+            let mut p = pose([3.0, 4.0, 1.0], 0.0, 0.0, 2.0);
+            (0..n)
+                .map(|_| {
+                    let out = p;
+                    p *= s;
+                    out
+                })
+                .collect()
+        };
+        let truth = chain(step(1.0, 0.5, 0.0), 12);
+        let est = chain(step(1.1, 0.7, 0.01), 12);
+        let e = planar_step_errors(&est, &truth, crate::AxisConvention::Iso8855).expect("two poses or more");
+        assert_eq!(e.yaw_deg.count, 11);
+        assert_relative_eq!(e.yaw_deg.rmse, 0.2, max_relative = 1e-9);
+        assert_relative_eq!(e.chord_m.mean, 0.1, max_relative = 1e-9);
+        let same = planar_step_errors(&truth, &truth, crate::AxisConvention::Iso8855).expect("two poses or more");
+        assert!(same.yaw_deg.rmse < 1e-12 && same.chord_m.rmse < 1e-12);
+        // A U-turn step estimated as −179.9° where the truth says +179.9°: 0.2° apart, not 359.8°.
+        let a = chain(step(1.0, 179.9, 0.0), 2);
+        let b = chain(step(1.0, -179.9, 0.0), 2);
+        assert_relative_eq!(
+            planar_step_errors(&a, &b, crate::AxisConvention::Iso8855)
+                .expect("two poses or more")
+                .yaw_deg
+                .rmse,
+            0.2,
+            max_relative = 1e-6
+        );
+        assert!(matches!(
+            planar_step_errors(&truth[..3], &truth, crate::AxisConvention::Iso8855),
+            Err(MetricsError::LengthMismatch { .. })
+        ));
+        assert!(planar_step_errors(&truth[..1], &truth[..1], crate::AxisConvention::Iso8855).is_err());
     }
 
     proptest! {

@@ -6,15 +6,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ackermann_geometry::{
-    AckermannConfig, Label, Lookahead, PidConfig, VehicleParams, ackermann_labels, lookahead_points,
-    pid_labels,
+    AckermannConfig, Label, Lookahead, PidConfig, VehicleParams, ackermann_labels, label_rmse,
+    lookahead_points, pid_labels,
 };
 use anyhow::{Context as _, bail};
 use dataset::DrivingDataset;
 use lidar_odometry::OdometryConfig;
 use serde::{Deserialize, Serialize};
-use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, rpe};
-use spatial::{AxisConvention, Pose, text};
+use spatial::metrics::{Alignment, Delta, ape, kitti_segment_errors, planar_step_errors, rpe};
+use spatial::{AxisConvention, Pose, Trajectory, text};
 
 use super::config::LabelSettings;
 use super::samples;
@@ -116,6 +116,15 @@ pub struct OdometryScore {
     pub rpe_deg: Option<f64>,
     /// KITTI segment translation error, % (drives ≥ 100 m).
     pub kitti_percent: Option<f64>,
+    /// Per-step error of the planar heading change (what h2 reads), RMSE, degrees.
+    #[serde(default)]
+    pub yaw_step_deg: Option<f64>,
+    /// Per-step error of the planar chord length, RMSE, m.
+    #[serde(default)]
+    pub chord_step_m: Option<f64>,
+    /// Front-wheel angle RMSE of the k = 1 labels against those of the true poses, degrees.
+    #[serde(default)]
+    pub label_wheel_deg: Option<f64>,
     /// Frames flagged degenerate.
     pub degenerate: usize,
     /// Seconds the odometry took.
@@ -255,7 +264,14 @@ pub fn run(
         Ok(())
     };
     put("poses.tum", text::write_tum(est).as_bytes())?;
+    // LiDAR poses in ISO axes; the LiDAR's lateral offset from the centreline is corrected.
+    let cfg = |k| AckermannConfig {
+        k,
+        sensor_offset_right_m: vehicle_from_lidar.translation.x,
+        ..AckermannConfig::default()
+    };
     let (mut ape_m, mut rpe_m, mut rpe_deg, mut kitti_percent) = (None, None, None, None);
+    let (mut yaw_step_deg, mut chord_step_m, mut label_wheel_deg) = (None, None, None);
     if let Some(truth) = truth {
         put("ground_truth.tum", text::write_tum(truth).as_bytes())?;
         ape_m = Some(
@@ -269,6 +285,11 @@ pub fn run(
         kitti_percent = kitti_segment_errors(est.poses(), truth.poses())
             .ok()
             .map(|k| k.translation_percent);
+        let steps = planar_step_errors(est.poses(), truth.poses(), AxisConvention::Iso8855)?;
+        yaw_step_deg = Some(steps.yaw_deg.rmse);
+        chord_step_m = Some(steps.chord_m.rmse);
+        let k1 = |t: &Trajectory| ackermann_labels(t, AxisConvention::Iso8855, vehicle, &cfg(1));
+        label_wheel_deg = label_rmse(&k1(est)?, &k1(truth)?).map(|a| a.wheel_rad.to_degrees());
     }
     let odometry_score = OdometryScore {
         frames: n,
@@ -282,16 +303,13 @@ pub fn run(
         rpe_m,
         rpe_deg,
         kitti_percent,
+        yaw_step_deg,
+        chord_step_m,
+        label_wheel_deg,
         degenerate: so.degenerate.iter().filter(|d| **d).count(),
         seconds,
     };
 
-    // LiDAR poses in ISO axes; the LiDAR's lateral offset from the centreline is corrected.
-    let cfg = |k| AckermannConfig {
-        k,
-        sensor_offset_right_m: vehicle_from_lidar.translation.x,
-        ..AckermannConfig::default()
-    };
     let mut targets = Targets {
         degenerate: so.degenerate.clone(),
         lookahead_m: lookahead_points(

@@ -395,19 +395,24 @@ pub fn markdown(r: &Report) -> String {
     let _ = writeln!(o, "## Odometry (h1) against ground truth, per training drive\n");
     let _ = writeln!(
         o,
-        "| drive | sweeps | distance m | APE m (SE(3)) | RPE m/frame | RPE deg/frame | KITTI % | degenerate | s |\n|---|---|---|---|---|---|---|---|---|"
+        "What h2 reads of each step is its planar heading change and chord: their errors, and the k = 1 labels' \
+         front-wheel angle against the labels of the true poses, are the last three error columns.\n\n\
+         | drive | sweeps | distance m | APE m (SE(3)) | RPE m/frame | RPE deg/frame | KITTI % | yaw deg/step | chord m/step | label wheel deg | degenerate | s |\n|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for (name, l) in &r.labels {
         let d = &l.odometry;
         let _ = writeln!(
             o,
-            "| {name} | {} | {:.0} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {name} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             d.frames,
             d.distance_m,
             opt(d.ape_m, 3),
             opt(d.rpe_m, 4),
             opt(d.rpe_deg, 4),
             opt(d.kitti_percent, 3),
+            opt(d.yaw_step_deg, 4),
+            opt(d.chord_step_m, 4),
+            opt(d.label_wheel_deg, 4),
             d.degenerate,
             d.seconds
         );
