@@ -317,6 +317,11 @@ impl A2d2Dataset {
     /// (naming the file); or bus signals that could not be read when the dataset was opened
     /// ([`A2d2Error::Bus`]).
     pub fn load_frame(&self, scene: usize, index: usize) -> Result<Frame, A2d2Error> {
+        self.load(scene, index, true)
+    }
+
+    /// [`Self::load_frame`], the camera PNG read and decoded only when `with_camera`.
+    fn load(&self, scene: usize, index: usize, with_camera: bool) -> Result<Frame, A2d2Error> {
         let (data, rec) = self.record(scene, index)?;
         if let Some((path, message)) = &data.bus_error {
             return Err(A2d2Error::Bus {
@@ -325,11 +330,16 @@ impl A2d2Dataset {
             });
         }
         let timestamp = Timestamp::from_micros(rec.sidecar.cam_tstamp_us);
-        let image = parse_png(&read(&rec.image_path)?).map_err(|e| e.in_file(&rec.image_path))?;
+        let camera = if with_camera {
+            let image = parse_png(&read(&rec.image_path)?).map_err(|e| e.in_file(&rec.image_path))?;
+            Some(CameraImage { timestamp, image })
+        } else {
+            None
+        };
         let cloud = self.cloud(scene, index)?;
         Ok(Frame {
             timestamp,
-            camera: Some(CameraImage { timestamp, image }),
+            camera,
             lidar: Some(cloud.scan),
             vehicle_from_lidar: Some(Pose::identity()),
             steering_wheel_angle_rad: rec.steering_rad,
@@ -351,6 +361,10 @@ impl DrivingDataset for A2d2Dataset {
 
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
         Ok(self.load_frame(scene, index)?)
+    }
+
+    fn frame_without_camera(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
+        Ok(self.load(scene, index, false)?)
     }
 }
 

@@ -44,6 +44,15 @@ fn points_go_from_the_camera_view_to_the_ssil_vehicle_frame() {
     let tree = standard("points");
     let ds = open(&tree, A2d2Config::new());
     let frame = ds.frame(0, 0).expect("frame");
+    let without = ds.frame_without_camera(0, 0).expect("frame");
+    assert!(frame.camera.is_some() && without.camera.is_none());
+    assert_eq!(
+        without,
+        dataset::Frame {
+            camera: None,
+            ..frame.clone()
+        }
+    );
     assert_eq!(frame.vehicle_from_lidar, Some(Pose::identity()));
     let lidar = frame.lidar.expect("lidar");
     assert_eq!(lidar.axes(), AxisConvention::Ssil);

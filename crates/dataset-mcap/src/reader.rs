@@ -496,6 +496,16 @@ impl McapDataset {
     /// An index out of range, an IO error, a corrupt chunk, or a message that does not decode
     /// (naming the file, topic, message and field).
     pub fn frame_with_report(&self, scene: usize, index: usize) -> Result<(Frame, FrameReport), ReadError> {
+        self.assemble(scene, index, true)
+    }
+
+    /// [`Self::frame_with_report`], the camera message decoded only when `with_camera`.
+    fn assemble(
+        &self,
+        scene: usize,
+        index: usize,
+        with_camera: bool,
+    ) -> Result<(Frame, FrameReport), ReadError> {
         let (bag, links) = self.links(scene, index)?;
         let mut frame = Frame::default();
         let mut report = FrameReport::default();
@@ -532,6 +542,7 @@ impl McapDataset {
                     report.lidar_frame_id = Some(frame_id);
                     frame.lidar = Some(decoded.scan);
                 }
+                Stream::Camera if !with_camera => {}
                 Stream::Camera => {
                     frame.camera = Some(self.with_message(scene, bag, stream, i, |e, b| {
                         let (timestamp, image) = if e.kind == Kind::Image {
@@ -657,7 +668,18 @@ impl DrivingDataset for McapDataset {
     }
 
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
-        let (frame, report) = self.frame_with_report(scene, index)?;
+        self.frame_logged(scene, index, true)
+    }
+
+    fn frame_without_camera(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
+        self.frame_logged(scene, index, false)
+    }
+}
+
+impl McapDataset {
+    /// [`Self::assemble`], with what had to be left out logged.
+    fn frame_logged(&self, scene: usize, index: usize, with_camera: bool) -> Result<Frame, BoxError> {
+        let (frame, report) = self.assemble(scene, index, with_camera)?;
         if report.skipped_non_finite_points > 0 {
             tracing::warn!(
                 scene,

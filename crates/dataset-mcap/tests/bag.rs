@@ -128,6 +128,18 @@ fn zstd_and_unchunked_bags_read_back_exactly() {
         for i in (0..N).rev() {
             assert_frame_eq(&ds.frame(0, i).expect("frame"), &frames[i]);
         }
+        // Without the camera: the same frame, the image never decoded.
+        for (i, expected) in frames.iter().enumerate() {
+            let found = ds.frame_without_camera(0, i).expect("frame");
+            assert!(found.camera.is_none());
+            assert_frame_eq(
+                &found,
+                &Frame {
+                    camera: None,
+                    ..expected.clone()
+                },
+            );
+        }
         assert!(matches!(
             ds.frame_with_report(0, N),
             Err(ReadError::FrameOutOfRange {

@@ -175,6 +175,11 @@ impl NuscenesDataset {
     /// `.pcd.bin` or JPEG (naming the file); or a CAN bus file of the scene that could not be
     /// read when the dataset was opened ([`NuscenesError::CanBus`]).
     pub fn load_frame(&self, scene: usize, index: usize) -> Result<Frame, NuscenesError> {
+        self.load(scene, index, true)
+    }
+
+    /// [`Self::load_frame`], the CAM_FRONT JPEG read and decoded only when `with_camera`.
+    fn load(&self, scene: usize, index: usize, with_camera: bool) -> Result<Frame, NuscenesError> {
         let (data, rec) = self.record(scene, index)?;
         if let Some((path, message)) = &data.can_error {
             return Err(NuscenesError::CanBus {
@@ -186,6 +191,7 @@ impl NuscenesDataset {
         let camera = rec
             .camera
             .as_ref()
+            .filter(|_| with_camera)
             .map(|f| {
                 let image = parse_jpeg(&read(&f.path)?).map_err(|e| e.in_file(&f.path))?;
                 Ok::<_, NuscenesError>(CameraImage {
@@ -218,5 +224,9 @@ impl DrivingDataset for NuscenesDataset {
 
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
         Ok(self.load_frame(scene, index)?)
+    }
+
+    fn frame_without_camera(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
+        Ok(self.load(scene, index, false)?)
     }
 }

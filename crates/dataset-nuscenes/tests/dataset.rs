@@ -42,6 +42,16 @@ fn the_transform_chain_maps_the_known_point() {
     let tree = standard("chain");
     let ds = open(&tree, NuscenesConfig::mini());
     let frame = ds.frame(0, 0).expect("frame");
+    // Odometry's read: the same frame, the JPEG never decoded.
+    let without = ds.frame_without_camera(0, 0).expect("frame");
+    assert!(frame.camera.is_some() && without.camera.is_none());
+    assert_eq!(
+        without,
+        dataset::Frame {
+            camera: None,
+            ..frame.clone()
+        }
+    );
     let lidar = frame.lidar.as_ref().expect("lidar");
     assert_eq!(lidar.points_m()[0], [0.0, 10.0, 0.0]);
     assert_eq!(lidar.intensity().map(|v| v[0]), Some(12.0));

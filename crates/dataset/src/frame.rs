@@ -123,11 +123,61 @@ pub trait DrivingDataset {
     /// # Errors
     /// A missing or corrupt file, naming it and the field.
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError>;
+
+    /// Loads frame `index` of scene `scene` without its camera image (`camera` is `None`, every
+    /// other field as [`Self::frame`] gives it): what odometry and labelling read. The default
+    /// loads the whole frame and drops the image; adapters whose images cost a decode override
+    /// it and never read them.
+    ///
+    /// # Errors
+    /// As [`Self::frame`], less the camera's.
+    fn frame_without_camera(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
+        let mut frame = self.frame(scene, index)?;
+        frame.camera = None;
+        Ok(frame)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One scene of frames with a camera image each.
+    struct OneScene(Vec<SceneInfo>);
+
+    impl DrivingDataset for OneScene {
+        fn kind(&self) -> &'static str {
+            "test"
+        }
+        fn scenes(&self) -> &[SceneInfo] {
+            &self.0
+        }
+        fn frame(&self, _scene: usize, index: usize) -> Result<Frame, BoxError> {
+            let t = Timestamp::from_nanos(i64::try_from(index)? * 100_000_000);
+            Ok(Frame {
+                timestamp: t,
+                camera: Some(CameraImage {
+                    timestamp: t,
+                    image: image::RgbImage::new(4, 2),
+                }),
+                speed_mps: Some(3.0),
+                ..Frame::default()
+            })
+        }
+    }
+
+    #[test]
+    fn the_default_frame_without_camera_is_the_frame_less_its_image() {
+        let ds = OneScene(vec![SceneInfo {
+            name: "s".into(),
+            frames: 2,
+            warnings: vec![],
+        }]);
+        let with = ds.frame(0, 1).expect("frame");
+        let without = ds.frame_without_camera(0, 1).expect("frame");
+        assert!(with.camera.is_some());
+        assert_eq!(without, Frame { camera: None, ..with });
+    }
 
     #[test]
     fn instruction_indices_and_names_round_trip() {

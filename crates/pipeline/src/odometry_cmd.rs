@@ -338,7 +338,7 @@ impl Source {
             }
             Self::Driving(ds, scene) => {
                 let frame = ds
-                    .frame(*scene, i)
+                    .frame_without_camera(*scene, i)
                     .map_err(|e| anyhow::anyhow!("scene {scene}, frame {i}: {e}"))?;
                 let Some(scan) = frame.lidar else {
                     bail!("scene {scene}, frame {i}: no LiDAR sweep");
@@ -660,7 +660,8 @@ mod tests {
         assert_eq!(r.frames, 30);
         assert!(r.rpe_yaw_deg < 1e-9 && r.chord_error_m < 1e-9, "{r:?}");
         assert!(
-            r.label_wheel_rmse_deg.expect("labels") < 1e-9 && r.label_steering_rmse_deg.expect("labels") < 1e-9,
+            r.label_wheel_rmse_deg.expect("labels") < 1e-9
+                && r.label_steering_rmse_deg.expect("labels") < 1e-9,
             "{r:?}"
         );
         assert_eq!(r.label_frames, 29);

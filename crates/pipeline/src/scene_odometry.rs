@@ -35,7 +35,7 @@ pub fn run(ds: &dyn DrivingDataset, scene: usize, config: OdometryConfig) -> any
     let mut all_truth = true;
     for i in 0..n {
         let frame = ds
-            .frame(scene, i)
+            .frame_without_camera(scene, i)
             .map_err(|e| anyhow::anyhow!("{}: frame {i}: {e}", info.name))?;
         let scan = frame
             .lidar

@@ -752,7 +752,8 @@ mod tests {
         assert_eq!(e.yaw_deg.count, 11);
         assert_relative_eq!(e.yaw_deg.rmse, 0.2, max_relative = 1e-9);
         assert_relative_eq!(e.chord_m.mean, 0.1, max_relative = 1e-9);
-        let same = planar_step_errors(&truth, &truth, crate::AxisConvention::Iso8855).expect("two poses or more");
+        let same =
+            planar_step_errors(&truth, &truth, crate::AxisConvention::Iso8855).expect("two poses or more");
         assert!(same.yaw_deg.rmse < 1e-12 && same.chord_m.rmse < 1e-12);
         // A U-turn step estimated as −179.9° where the truth says +179.9°: 0.2° apart, not 359.8°.
         let a = chain(step(1.0, 179.9, 0.0), 2);
