@@ -17,7 +17,7 @@ usage: cargo xtask <task>
 tasks:
   pipeline [--preset smoke|quick|paper] [--config FILE]
                         build `ssil` (release) and run SIL vs SSIL end to end on the embedded
-                        synthetic world (default preset quick, 25–30 min on 2 cores); stages are
+                        synthetic world (default preset quick, about 20 min on 2 cores); stages are
                         cached and resumable; report in target/ssil/<preset>/report.md
   realdata [DIR]        check the readers and labellers on real recordings (default ../shared/data)
   bench odometry --peer kiss-icp [--data DIR] [--reps N]

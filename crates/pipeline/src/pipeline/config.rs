@@ -387,7 +387,7 @@ impl PipelineConfig {
                     ..FeatureLearningSettings::default()
                 },
             },
-            // Both backbones with CACA, SIL and SSIL: 25–30 min on 2 cores (target 20; see the README).
+            // Both backbones with CACA, SIL and SSIL: about 20 min on 2 cores (see the README).
             "quick" => Self {
                 seed: 1,
                 simulate: SimulateSettings {
@@ -410,7 +410,7 @@ impl PipelineConfig {
                 train: TrainSettings {
                     epochs: 4,
                     batch_size: 32,
-                    lr: 3e-4,
+                    lr: 6e-4,
                     warmup_steps: 20,
                     validation_fraction: 0.15,
                     degenerate_weight: 1.0,

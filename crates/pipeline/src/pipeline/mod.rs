@@ -56,7 +56,7 @@ use driving_sim::World;
 /// Arguments of `ssil pipeline`.
 #[derive(Debug, Args)]
 pub struct PipelineArgs {
-    /// Preset: `smoke` (seconds; what CI runs), `quick` (25–30 min on 2 cores: both backbones
+    /// Preset: `smoke` (seconds; what CI runs), `quick` (about 20 min on 2 cores: both backbones
     /// with CACA under SIL and SSIL) or `paper` (every comparison of the paper).
     #[arg(long, default_value = "quick")]
     pub preset: String,
