@@ -410,12 +410,21 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
         "Table V",
         "0.0174 / 0.0157",
         "ackermann_k2",
+        "The estimators of `ssil label --estimator`",
+        "| forward | 2 |",
+        "chord m/step",
     ] {
         assert!(report.contains(needle), "{needle} missing:\n{report}");
     }
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(json["models"].as_array().map(Vec::len), Some(2));
+    // Every estimator × k (1, 2) × lag (0, 0.1, 0.2 s), each on the drive's frames.
+    let drive = &json["labels"][0][1];
+    let scores = drive["estimator_scores"].as_array().expect("estimator scores");
+    assert_eq!(scores.len(), 3 * 2 * 3);
+    assert!(scores.iter().all(|s| s["valid"].as_u64().unwrap() > 0 && s["mse_rad2"].as_f64().unwrap() >= 0.0));
+    assert!(drive["odometry"]["label_wheel_deg"].as_f64().is_some());
     // Table V ran: SIL on the small Zoe set against the SSIL features with a new head.
     assert!(report.contains("vehicle `zoe`"), "{report}");
     assert!(json["feature_learning"]["ssil_features_new_head"][2]["route_completion_pct"].is_f64());

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ackermann_geometry::{
-    AckermannConfig, Label, Lookahead, PidConfig, VehicleParams, ackermann_labels, label_rmse,
+    AckermannConfig, Estimator, Label, Lookahead, PidConfig, VehicleParams, ackermann_labels, label_rmse,
     lookahead_points, pid_labels,
 };
 use anyhow::{Context as _, bail};
@@ -144,6 +144,24 @@ pub struct LeadScore {
     pub mse_rad2: f64,
 }
 
+/// One estimator's labels (odometry) against the expert's command of the same frame.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EstimatorScore {
+    /// `backward`, `centred` or `forward` ([`ackermann_geometry::Estimator`]).
+    pub estimator: String,
+    /// Temporal interval.
+    pub k: usize,
+    /// Actuator lag, s.
+    pub lag_s: f64,
+    /// Frames compared.
+    pub valid: usize,
+    /// Mean squared error, rad².
+    pub mse_rad2: f64,
+}
+
+/// The lags the estimators are scored at, s.
+pub const ESTIMATOR_LAGS_S: [f64; 3] = [0.0, 0.1, 0.2];
+
 /// The stage's summary.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LabelsSummary {
@@ -158,6 +176,9 @@ pub struct LabelsSummary {
     /// Every odometry predictor against the expert's command at look-aheads 0–4 frames.
     #[serde(default)]
     pub lead_scores: Vec<LeadScore>,
+    /// Every estimator × k × lag (odometry) against the expert's command (drives that record it).
+    #[serde(default)]
+    pub estimator_scores: Vec<EstimatorScore>,
 }
 
 /// The look-aheads scored against the command.
@@ -367,12 +388,36 @@ pub fn run(
         }
     }
     put("targets.json", serde_json::to_string(&targets)?.as_bytes())?;
+    let mut estimator_scores = Vec::new();
+    if let (Some(cmd), true) = (commands, est.timestamps().is_some()) {
+        for estimator in Estimator::ALL {
+            for &k in ks {
+                for lag_s in ESTIMATOR_LAGS_S {
+                    let c = AckermannConfig {
+                        estimator,
+                        lag_s,
+                        ..cfg(k)
+                    };
+                    let labels = ackermann_labels(est, AxisConvention::Iso8855, vehicle, &c)?;
+                    let s = lead_score("", &labels, cmd, 0);
+                    estimator_scores.push(EstimatorScore {
+                        estimator: estimator.name().into(),
+                        k,
+                        lag_s,
+                        valid: s.valid,
+                        mse_rad2: s.mse_rad2,
+                    });
+                }
+            }
+        }
+    }
     Ok((
         LabelsSummary {
             odometry: odometry_score,
             scores,
             lead_frames: targets.lead_frames.clone(),
             lead_scores,
+            estimator_scores,
         },
         files,
     ))

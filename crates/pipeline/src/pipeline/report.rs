@@ -436,6 +436,7 @@ pub fn markdown(r: &Report) -> String {
         }
     }
     lead_table(&mut o, r);
+    estimator_table(&mut o, r);
     let flagged: usize = r.labels.iter().map(|(_, l)| l.odometry.degenerate).sum();
     let _ = writeln!(
         o,
@@ -692,6 +693,84 @@ fn lead_table(o: &mut String, r: &Report) {
             })
             .collect();
         let _ = writeln!(o, "| {name} | {} |", cells.join(" | "));
+    }
+}
+
+/// The estimators (`ssil label --estimator`, `--lag-s`) against the expert's command of the same
+/// frame, pooled over the drives that record it.
+fn estimator_table(o: &mut String, r: &Report) {
+    // (estimator, k, lag) → (frames, sum of squared errors)
+    let mut pooled: Vec<(String, usize, f64, usize, f64)> = Vec::new();
+    for (_, l) in &r.labels {
+        for s in &l.estimator_scores {
+            match pooled
+                .iter_mut()
+                .find(|p| p.0 == s.estimator && p.1 == s.k && p.2 == s.lag_s)
+            {
+                Some(p) => {
+                    p.3 += s.valid;
+                    p.4 += s.mse_rad2 * s.valid as f64;
+                }
+                None => pooled.push((
+                    s.estimator.clone(),
+                    s.k,
+                    s.lag_s,
+                    s.valid,
+                    s.mse_rad2 * s.valid as f64,
+                )),
+            }
+        }
+    }
+    if pooled.is_empty() {
+        return;
+    }
+    let mse = |p: &(String, usize, f64, usize, f64)| p.4 / p.3.max(1) as f64;
+    let mut lags: Vec<f64> = pooled.iter().map(|p| p.2).collect();
+    lags.sort_by(f64::total_cmp);
+    lags.dedup();
+    let _ = writeln!(
+        o,
+        "\nThe estimators of `ssil label --estimator` (docs/labels.md) against the expert's command of the same frame, \
+         the motion's start moved by the lag (odometry, MSE rad²; the paper's h2 is backward at lag 0):\n\n\
+         | estimator | k | {} |\n|---|---|{}",
+        lags.iter()
+            .map(|l| format!("lag {l:.1} s"))
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(lags.len())
+    );
+    let mut rows: Vec<(String, usize)> = pooled.iter().map(|p| (p.0.clone(), p.1)).collect();
+    rows.dedup();
+    for (estimator, k) in &rows {
+        let cells: Vec<String> = lags
+            .iter()
+            .map(|lag| {
+                pooled
+                    .iter()
+                    .find(|p| p.0 == *estimator && p.1 == *k && p.2 == *lag)
+                    .map_or("—".into(), |p| format!("{:.5}", mse(p)))
+            })
+            .collect();
+        let _ = writeln!(o, "| {estimator} | {k} | {} |", cells.join(" | "));
+    }
+    let paper = pooled
+        .iter()
+        .find(|p| p.0 == "backward" && p.1 == 1 && p.2 == 0.0)
+        .map(mse);
+    let best = pooled
+        .iter()
+        .filter(|p| !(p.0 == "backward" && p.2 == 0.0))
+        .min_by(|a, b| mse(a).total_cmp(&mse(b)));
+    if let (Some(paper), Some(best)) = (paper, best) {
+        let _ = writeln!(
+            o,
+            "\nBest: {} k = {} at lag {:.1} s, {:.5} rad², {:.2}× the paper's backward k = 1 ({paper:.5}).",
+            best.0,
+            best.1,
+            best.2,
+            mse(best),
+            mse(best) / paper.max(1e-12)
+        );
     }
 }
 
