@@ -12,9 +12,10 @@ use lidar_odometry::OdometryConfig;
 use serde::Serialize;
 
 use crate::fsio::write_atomic;
-use crate::label_cmd::{Vehicle, vehicle_from_flags};
-use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving, scene_index};
+use crate::pipeline::labels::mse_and_sign_agreement;
 use crate::scene_odometry;
+use crate::source::{ScanDataset, SourceOptions, open_driving, scene_index};
+use crate::source::{Vehicle, vehicle_from_flags};
 
 /// Arguments of `ssil compare-steering`.
 #[derive(Debug, Args)]
@@ -69,18 +70,6 @@ pub struct Comparison {
     pub fitted_ratio_ci95: [f64; 2],
     /// The ratio the labels used.
     pub assumed_steering_ratio: f64,
-}
-
-/// Mean squared error and sign agreement of `(pseudo, measured)` steering-wheel angles; signs
-/// count only where `|measured| > 0.05 rad` (near zero the sign is noise).
-#[must_use]
-pub fn mse_and_sign_agreement(pairs: impl Iterator<Item = (f64, f64)> + Clone) -> (f64, f64) {
-    let (n, se) = pairs
-        .clone()
-        .fold((0usize, 0.0), |(n, se), (p, m)| (n + 1, se + (p - m).powi(2)));
-    let signed: Vec<(f64, f64)> = pairs.filter(|(_, m)| m.abs() > 0.05).collect();
-    let agree = signed.iter().filter(|(p, m)| p.signum() == m.signum()).count();
-    (se / n.max(1) as f64, agree as f64 / signed.len().max(1) as f64)
 }
 
 /// Computes the comparison from pairs `(δ_pseudo_rad, sw_pseudo_rad, sw_measured_rad)`.

@@ -10,7 +10,7 @@ use dataset::{Frame, LidarScan};
 use serde_json::{Value, json};
 use spatial::AxisConvention;
 
-use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving, scene_index};
+use crate::source::{ScanDataset, SourceOptions, open_driving, scene_index};
 
 /// Arguments of `ssil inspect`.
 #[derive(Debug, Args)]

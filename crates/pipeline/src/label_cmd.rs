@@ -9,58 +9,16 @@ use ackermann_geometry::{
 };
 use anyhow::{Context as _, bail};
 use clap::{Args, ValueEnum};
-use spatial::{AxisConvention, Trajectory, text};
+use spatial::{AxisConvention, Trajectory};
 
-use crate::fsio::{read_text, write_atomic};
+use crate::fsio::write_atomic;
 use crate::labels_csv;
-use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving, scene_index};
 use crate::scene_odometry;
+use crate::source::{
+    Axes, PoseFormat, ScanDataset, SourceOptions, Vehicle, open_driving, read_trajectory, scene_index,
+    vehicle_from_flags,
+};
 use lidar_odometry::OdometryConfig;
-
-/// Pose file formats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum PoseFormat {
-    /// 12 numbers per line, row-major 3×4 `world_from_sensor` (KITTI `poses.txt`); times from `--times`.
-    Kitti,
-    /// `t tx ty tz qx qy qz qw` per line, `#` comments allowed.
-    Tum,
-}
-
-/// Axis conventions of the pose file's sensor (and world) frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Frame {
-    /// X right, Y forward, Z up.
-    Ssil,
-    /// ISO 8855 / ROS / KITTI velodyne: x forward, y left, z up.
-    Iso,
-    /// KITTI camera: x right, y down, z forward.
-    KittiCam,
-}
-
-impl From<Frame> for AxisConvention {
-    fn from(f: Frame) -> Self {
-        match f {
-            Frame::Ssil => Self::Ssil,
-            Frame::Iso => Self::Iso8855,
-            Frame::KittiCam => Self::KittiCamera,
-        }
-    }
-}
-
-/// Vehicle presets.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Vehicle {
-    /// Audi Q7 e-tron (A2D2): 2.994 m, ratio 15.8.
-    Q7,
-    /// Renault Zoe (nuScenes), manufacturer's wheelbase 2.588 m, ratio 15.2.
-    Zoe,
-    /// Renault Zoe as printed in the paper: 2.924 m, ratio 15.2.
-    ZoePaper,
-    /// Tesla Model 3 as in CARLA: 3.005 m, wheel angle output.
-    Model3,
-    /// Give --wheelbase-m and --steering-ratio.
-    Custom,
-}
 
 /// Labelling methods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -154,7 +112,7 @@ pub struct LabelArgs {
         required_unless_present = "dataset",
         conflicts_with = "dataset"
     )]
-    pub frame: Option<Frame>,
+    pub frame: Option<Axes>,
     /// Vehicle preset.
     #[arg(long, value_enum)]
     pub vehicle: Vehicle,
@@ -209,73 +167,6 @@ pub fn vehicle_params(args: &LabelArgs) -> anyhow::Result<VehicleParams> {
         args.steering_ratio,
         args.max_wheel_angle_deg,
     )
-}
-
-/// A preset, or a custom vehicle from `--wheelbase-m` and `--steering-ratio`; presets refuse
-/// those flags (they are fixed); `--max-wheel-angle-deg` overrides either.
-pub fn vehicle_from_flags(
-    vehicle: Vehicle,
-    wheelbase_m: Option<f64>,
-    steering_ratio: Option<f64>,
-    max_wheel_angle_deg: Option<f64>,
-) -> anyhow::Result<VehicleParams> {
-    let mut v = match vehicle {
-        Vehicle::Custom => {
-            let (Some(wb), Some(ratio)) = (wheelbase_m, steering_ratio) else {
-                bail!("--vehicle custom needs --wheelbase-m and --steering-ratio");
-            };
-            VehicleParams::custom(wb, ratio, 35f64.to_radians()).map_err(anyhow::Error::msg)?
-        }
-        preset => {
-            if wheelbase_m.is_some() || steering_ratio.is_some() {
-                bail!("--wheelbase-m and --steering-ratio are for --vehicle custom; presets are fixed");
-            }
-            let name = preset
-                .to_possible_value()
-                .map(|p| p.get_name().to_owned())
-                .unwrap_or_default();
-            VehicleParams::preset(&name).with_context(|| format!("unknown preset {name}"))?
-        }
-    };
-    if let Some(deg) = max_wheel_angle_deg {
-        v.max_wheel_angle_rad = deg.to_radians();
-    }
-    v.validate().map_err(anyhow::Error::msg)?;
-    Ok(v)
-}
-
-/// Reads the trajectory of `--poses` (and `--times`), errors as `file:line: cause`.
-pub fn read_trajectory(poses: &Path, format: PoseFormat, times: Option<&Path>) -> anyhow::Result<Trajectory> {
-    let at = |path: &Path, e: text::ParseError| anyhow::anyhow!("{}:{}: {}", path.display(), e.line, e.cause);
-    match format {
-        PoseFormat::Tum => {
-            if times.is_some() {
-                bail!("--times is for KITTI pose files; a TUM file carries its own times");
-            }
-            text::parse_tum(&read_text(poses)?).map_err(|e| at(poses, e))
-        }
-        PoseFormat::Kitti => {
-            let world_from_sensor = text::parse_kitti_poses(&read_text(poses)?).map_err(|e| at(poses, e))?;
-            let stamps = match times {
-                Some(path) => {
-                    let ts = text::parse_times(&read_text(path)?).map_err(|e| at(path, e))?;
-                    if ts.len() != world_from_sensor.len() {
-                        bail!(
-                            "{}: {} times for {} poses in {}",
-                            path.display(),
-                            ts.len(),
-                            world_from_sensor.len(),
-                            poses.display()
-                        );
-                    }
-                    Some(ts)
-                }
-                None => None,
-            };
-            Trajectory::new(world_from_sensor, stamps)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", times.unwrap_or(poses).display()))
-        }
-    }
 }
 
 /// Computes labels for parsed arguments from `trajectory` in `axes` (`sensor_offset_right_m`:

@@ -17,6 +17,7 @@ mod odometry_cmd;
 mod pipeline;
 mod scene_odometry;
 mod simulate_cmd;
+mod source;
 
 use std::process::ExitCode;
 

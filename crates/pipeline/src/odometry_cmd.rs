@@ -15,33 +15,9 @@ use spatial::metrics::{Delta, planar_step_errors, rpe};
 use spatial::{AxisConvention, Pose, Timestamp, Trajectory, text};
 
 use crate::fsio::{progress_bar, read_text, write_atomic};
-use crate::label_cmd::{Frame, PoseFormat, Vehicle, vehicle_from_flags};
-
-/// Datasets with LiDAR sweeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ScanDataset {
-    /// KITTI odometry: `velodyne/*.bin`, `calib.txt`, `times.txt` (and `poses.txt`).
-    Kitti,
-    /// A folder of `N.pcd` files in numeric order.
-    PcdDir,
-    /// nuScenes (`--root` holds `v1.0-*/`, `samples/`, `sweeps/`); keyframes of `--scene`.
-    Nuscenes,
-    /// A2D2 camera_lidar (front-centre view's merged LiDARs); frames of `--scene`.
-    A2d2,
-    /// A ROS 2 MCAP bag (or a folder of bags); PointCloud2 on `/lidar/points` of `--scene`.
-    Mcap,
-    /// A folder written by `ssil simulate`: its MCAP bags, read as `mcap` (with the expert's
-    /// steering, instructions and ground-truth poses on their own channels).
-    Synthetic,
-}
-
-impl ScanDataset {
-    /// Whether the dataset is read as ROS 2 MCAP bags.
-    #[must_use]
-    pub fn is_mcap(self) -> bool {
-        matches!(self, Self::Mcap | Self::Synthetic)
-    }
-}
+use crate::source::{
+    Axes, PoseFormat, ScanDataset, SourceOptions, Vehicle, open_driving, scene_index, vehicle_from_flags,
+};
 
 /// A switch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -76,7 +52,7 @@ pub struct OdometryArgs {
     pub stats: Option<PathBuf>,
     /// Axes of PCD files (they do not say).
     #[arg(long, value_enum, default_value = "iso")]
-    pub pcd_frame: Frame,
+    pub pcd_frame: Axes,
     /// KITTI: rotate each point up by 0.205° about `p × z`, correcting the HDL-64 calibration's
     /// vertical-angle bias (as KISS-ICP's KITTI loader does).
     #[arg(long, value_enum, default_value = "on")]
@@ -189,111 +165,6 @@ enum Source {
     Kitti(Box<KittiSequence>, bool),
     Pcd(PcdDir),
     Driving(Box<dyn dataset::DrivingDataset>, usize),
-}
-
-/// Which nuScenes LIDAR_TOP records become frames.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum NuscenesFrames {
-    /// The annotated key frames, 2 Hz.
-    Keyframes,
-    /// Every sweep, ~20 Hz.
-    Sweeps,
-}
-
-/// How the dataset readers are set up: the nuScenes version and frames, an MCAP bag's topics.
-#[derive(Debug, Clone, Args)]
-pub struct SourceOptions {
-    /// nuScenes version folder (`--dataset nuscenes`).
-    #[arg(long, default_value = "v1.0-trainval")]
-    pub nuscenes_version: String,
-    /// nuScenes frames (`--dataset nuscenes`): the annotated key frames (2 Hz, each with its own
-    /// CAM_FRONT key frame) or every LIDAR_TOP sweep (~20 Hz, each with the CAM_FRONT image
-    /// nearest in time within 50 ms).
-    #[arg(long, value_enum, default_value = "keyframes")]
-    pub nuscenes_frames: NuscenesFrames,
-    /// An MCAP bag's stream topic or frame name, `KEY=VALUE`, repeatable (`--dataset mcap`).
-    /// Topic keys: lidar (PointCloud2), camera (CompressedImage), camera-raw (Image),
-    /// ground-truth (Odometry / PoseStamped / TF), steering, speed (TwistStamped / Odometry),
-    /// instruction, expert, tf-static; an empty value leaves the stream unread. Frame keys:
-    /// base-frame, world-frame. Defaults: what `ssil simulate` writes (`/lidar/points`,
-    /// `/camera/front/compressed`, `/ground_truth/odom`, …, `base_link`, `map`).
-    #[arg(long = "mcap", value_name = "KEY=VALUE")]
-    pub mcap: Vec<String>,
-}
-
-impl SourceOptions {
-    /// The MCAP reader's configuration: the project's defaults with `--mcap` applied.
-    ///
-    /// # Errors
-    /// On an entry without `=` or an unknown key.
-    pub fn mcap_config(&self) -> anyhow::Result<dataset_mcap::ReaderConfig> {
-        let mut c = dataset_mcap::ReaderConfig::ssil();
-        for entry in &self.mcap {
-            let Some((key, value)) = entry.split_once('=') else {
-                bail!("--mcap {entry}: expected KEY=VALUE");
-            };
-            let topic = (!value.is_empty()).then(|| value.to_owned());
-            let t = &mut c.topics;
-            match key {
-                "lidar" => t.lidar = topic,
-                "camera" => t.camera_compressed = topic,
-                "camera-raw" => t.camera_raw = topic,
-                "ground-truth" => t.ground_truth = topic,
-                "steering" => t.steering = topic,
-                "speed" => t.speed = topic,
-                "instruction" => t.instruction = topic,
-                "expert" => t.expert = topic,
-                "tf-static" => t.tf_static = topic,
-                "base-frame" => c.base_frame = value.to_owned(),
-                "world-frame" => c.world_frame = value.to_owned(),
-                other => bail!(
-                    "--mcap {entry}: unknown key `{other}` (lidar, camera, camera-raw, ground-truth, \
-                     steering, speed, instruction, expert, tf-static, base-frame, world-frame)"
-                ),
-            }
-        }
-        Ok(c)
-    }
-}
-
-/// Opens a multi-scene dataset for `--dataset nuscenes|a2d2|mcap|synthetic`.
-pub fn open_driving(
-    kind: ScanDataset,
-    root: &Path,
-    source: &SourceOptions,
-) -> anyhow::Result<Box<dyn dataset::DrivingDataset>> {
-    Ok(match kind {
-        ScanDataset::Nuscenes => {
-            let mut config = dataset_nuscenes::NuscenesConfig::new(&source.nuscenes_version);
-            config.frames = match source.nuscenes_frames {
-                NuscenesFrames::Keyframes => dataset_nuscenes::FrameSelection::KeyFrames,
-                NuscenesFrames::Sweeps => dataset_nuscenes::FrameSelection::Sweeps,
-            };
-            Box::new(dataset_nuscenes::NuscenesDataset::open(root, config)?)
-        }
-        ScanDataset::A2d2 => Box::new(dataset_a2d2::A2d2Dataset::open(
-            root,
-            dataset_a2d2::A2d2Config::new(),
-        )?),
-        ScanDataset::Mcap | ScanDataset::Synthetic => {
-            Box::new(dataset_mcap::McapDataset::open(root, source.mcap_config()?)?)
-        }
-        other => bail!(
-            "--dataset {other:?} has no scenes of driving frames (use nuscenes, a2d2, mcap or synthetic)"
-        ),
-    })
-}
-
-/// The scene index for `--scene` (a name or a 0-based index).
-pub fn scene_index(ds: &dyn dataset::DrivingDataset, scene: &str, root: &Path) -> anyhow::Result<usize> {
-    let scenes = ds.scenes();
-    if let Some(i) = scenes.iter().position(|s| s.name == scene) {
-        return Ok(i);
-    }
-    match scene.parse::<usize>() {
-        Ok(i) if i < scenes.len() => Ok(i),
-        _ => bail!("{}: no scene `{scene}` ({} scenes)", root.display(), scenes.len()),
-    }
 }
 
 impl Source {
@@ -501,7 +372,7 @@ pub struct EvalArgs {
     /// Axes of the (mapped) sensor frame of both files: what the per-step yaw, chord and label
     /// errors are measured in (KITTI velodyne and our odometry: iso).
     #[arg(long, value_enum, default_value = "iso")]
-    pub frame: Frame,
+    pub frame: Axes,
     /// The vehicle whose labels (backward Ackermann, interval `--k`) are compared.
     #[arg(long, value_enum, default_value = "q7")]
     pub vehicle: Vehicle,

@@ -423,7 +423,11 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     let drive = &json["labels"][0][1];
     let scores = drive["estimator_scores"].as_array().expect("estimator scores");
     assert_eq!(scores.len(), 3 * 2 * 3);
-    assert!(scores.iter().all(|s| s["valid"].as_u64().unwrap() > 0 && s["mse_rad2"].as_f64().unwrap() >= 0.0));
+    assert!(
+        scores
+            .iter()
+            .all(|s| s["valid"].as_u64().unwrap() > 0 && s["mse_rad2"].as_f64().unwrap() >= 0.0)
+    );
     assert!(drive["odometry"]["label_wheel_deg"].as_f64().is_some());
     // Table V ran: SIL on the small Zoe set against the SSIL features with a new head.
     assert!(report.contains("vehicle `zoe`"), "{report}");

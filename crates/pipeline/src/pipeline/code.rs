@@ -55,12 +55,15 @@ const PIPELINE_BASE: [&str; 4] = [
 /// Files of this crate that compute no stage (wiring, the report, other commands, this
 /// index's scanner); a change to them redoes nothing.
 #[cfg_attr(not(test), allow(dead_code))]
-pub const NOT_STAGE_CODE: [&str; 10] = [
+pub const NOT_STAGE_CODE: [&str; 13] = [
     "crates/pipeline/build.rs",
     "crates/pipeline/src/main.rs",
     "crates/pipeline/src/code_index.rs",
     "crates/pipeline/src/drive_cmd.rs",
     "crates/pipeline/src/inspect_cmd.rs",
+    "crates/pipeline/src/compare_cmd.rs",
+    "crates/pipeline/src/odometry_cmd.rs",
+    "crates/pipeline/src/label_cmd.rs",
     "crates/pipeline/src/pipeline/mod.rs",
     "crates/pipeline/src/pipeline/report.rs",
     "crates/pipeline/src/pipeline/plots.rs",
@@ -145,15 +148,12 @@ impl StageKind {
                 "crates/pipeline/src/pipeline/labels.rs",
                 "crates/pipeline/src/pipeline/samples.rs",
                 "crates/pipeline/src/scene_odometry.rs",
-                "crates/pipeline/src/compare_cmd.rs",
-                "crates/pipeline/src/odometry_cmd.rs",
-                "crates/pipeline/src/label_cmd.rs",
+                "crates/pipeline/src/source.rs",
                 "crates/pipeline/src/labels_csv.rs",
             ],
             Self::Frames => &[
                 "crates/pipeline/src/pipeline/samples.rs",
-                "crates/pipeline/src/odometry_cmd.rs",
-                "crates/pipeline/src/label_cmd.rs",
+                "crates/pipeline/src/source.rs",
             ],
             Self::Train => &[
                 "crates/pipeline/src/pipeline/learn.rs",

@@ -20,7 +20,6 @@ use super::config::LabelSettings;
 use super::samples;
 use super::simulate::Drive;
 use super::stage::{Done, Runner, say};
-use crate::compare_cmd::mse_and_sign_agreement;
 use crate::fsio::write_atomic;
 use crate::labels_csv;
 use crate::scene_odometry;
@@ -195,6 +194,18 @@ pub fn odometry_preset(name: &str) -> anyhow::Result<OdometryConfig> {
         "loam" => OdometryConfig::loam(),
         other => bail!("labels.odometry: unknown preset `{other}` (point-to-plane, kiss-icp, loam)"),
     })
+}
+
+/// Mean squared error and sign agreement of `(pseudo, measured)` steering-wheel angles; signs
+/// count only where `|measured| > 0.05 rad` (near zero the sign is noise).
+#[must_use]
+pub fn mse_and_sign_agreement(pairs: impl Iterator<Item = (f64, f64)> + Clone) -> (f64, f64) {
+    let (n, se) = pairs
+        .clone()
+        .fold((0usize, 0.0), |(n, se), (p, m)| (n + 1, se + (p - m).powi(2)));
+    let signed: Vec<(f64, f64)> = pairs.filter(|(_, m)| m.abs() > 0.05).collect();
+    let agree = signed.iter().filter(|(p, m)| p.signum() == m.signum()).count();
+    (se / n.max(1) as f64, agree as f64 / signed.len().max(1) as f64)
 }
 
 /// `labels` of frame `i + lead` against `commands[i]`.

@@ -25,7 +25,7 @@
 mod code;
 pub mod config;
 pub mod drive;
-mod labels;
+pub mod labels;
 pub mod learn;
 mod plots;
 mod report;
@@ -49,8 +49,8 @@ use self::learn::{INTERRUPTED, Policy, STEPS_BEFORE_INTERRUPT, TrainingDrive};
 use self::samples::{FrameIndexSummary, FrameTable};
 use self::stage::{Done, Rebuild, Runner, say};
 use crate::fsio::{read_text, write_atomic};
-use crate::odometry_cmd::{ScanDataset, SourceOptions, open_driving};
 use crate::simulate_cmd::{SimulateArgs, town_spec};
+use crate::source::{ScanDataset, SourceOptions, open_driving};
 use driving_sim::World;
 
 /// Arguments of `ssil pipeline`.
