@@ -36,6 +36,10 @@ pub struct TransFuserConfig {
     pub mlp_ratio: usize,
     /// Width of the output tokens (the 1×1 projection after the last stage).
     pub out_features: usize,
+    /// A per-pixel layer norm over the channels after each convolution of the residual blocks
+    /// (TransFuser's ResNet has batch norm there; off: the 2022 shapes without normalisation).
+    #[serde(default)]
+    pub block_norm: bool,
 }
 
 impl TransFuserConfig {
@@ -57,11 +61,14 @@ impl TransFuserConfig {
             n_heads: 4,
             mlp_ratio: 4,
             out_features: 512,
+            block_norm: false,
         }
     }
 
     /// CPU-sized: 3 × 64 × 256 image, 64 × 64 grid, stages 16–128 with one block each, anchors
-    /// 2 × 8 and 2 × 2, one fusion layer, 128 output features (20 tokens).
+    /// 2 × 8 and 2 × 2, one fusion layer, 128 output features (20 tokens), and a per-pixel layer
+    /// norm after each block convolution (quick preset, seed 1, TransFuser SIL: validation MSE
+    /// 0.177 → 0.126 rad², test-town DS 61.2 → 69.8 %).
     #[must_use]
     pub fn cpu() -> Self {
         Self {
@@ -76,6 +83,7 @@ impl TransFuserConfig {
             n_heads: 4,
             mlp_ratio: 4,
             out_features: 128,
+            block_norm: true,
         }
     }
 
@@ -158,10 +166,12 @@ struct BasicBlock {
     conv1: Conv2d,
     conv2: Conv2d,
     shortcut: Option<Conv2d>,
+    /// Per-pixel layer norms after `conv1` and `conv2` ([`TransFuserConfig::block_norm`]).
+    norms: Option<(LayerNorm, LayerNorm)>,
 }
 
 impl BasicBlock {
-    fn new(c_in: usize, c_out: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+    fn new(c_in: usize, c_out: usize, stride: usize, norm: bool, vb: VarBuilder) -> Result<Self> {
         let g1 = ConvGeometry {
             kernel: 3,
             stride,
@@ -186,15 +196,30 @@ impl BasicBlock {
         } else {
             None
         };
+        let norms = if norm {
+            Some((
+                LayerNorm::new(c_out, vb.pp("norm1"))?,
+                LayerNorm::new(c_out, vb.pp("norm2"))?,
+            ))
+        } else {
+            None
+        };
         Ok(Self {
             conv1: Conv2d::new(c_in, c_out, g1, vb.pp("conv1"))?,
             conv2: Conv2d::new(c_out, c_out, g2, vb.pp("conv2"))?,
             shortcut,
+            norms,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = self.conv2.forward(&self.conv1.forward(x, true)?, false)?;
+        let y = match &self.norms {
+            None => self.conv2.forward(&self.conv1.forward(x, true)?, false)?,
+            Some((n1, n2)) => {
+                let h = n1.forward(&self.conv1.forward(x, false)?)?.relu()?;
+                n2.forward(&self.conv2.forward(&h, false)?)?
+            }
+        };
         let s = match &self.shortcut {
             Some(c) => c.forward(x, false)?,
             None => x.clone(),
@@ -224,7 +249,13 @@ impl Stream {
             let blocks = (0..n)
                 .map(|b| {
                     let (ci, stride) = if b == 0 { (c, 2) } else { (c_out, 1) };
-                    BasicBlock::new(ci, c_out, stride, vb.pp(format!("stages.{s}.{b}")))
+                    BasicBlock::new(
+                        ci,
+                        c_out,
+                        stride,
+                        config.block_norm,
+                        vb.pp(format!("stages.{s}.{b}")),
+                    )
                 })
                 .collect::<Result<Vec<_>>>()?;
             stages.push(blocks);

@@ -33,7 +33,19 @@ pub fn tiny_transfuser() -> BackboneConfig {
         n_heads: 2,
         mlp_ratio: 2,
         out_features: 8,
+        block_norm: false,
     })
+}
+
+/// [`tiny_transfuser`] with a layer norm after each convolution of its residual blocks.
+pub fn tiny_transfuser_normed() -> BackboneConfig {
+    match tiny_transfuser() {
+        BackboneConfig::LatentTransFuser(t) => BackboneConfig::LatentTransFuser(TransFuserConfig {
+            block_norm: true,
+            ..t
+        }),
+        other => other,
+    }
 }
 
 pub fn tiny_conditionings() -> Vec<(&'static str, ConditioningConfig)> {
@@ -79,7 +91,7 @@ pub fn images(shape: ImageShape, b: usize, seed: u64) -> Tensor {
 
 #[test]
 fn every_backbone_and_conditioning_has_the_right_shapes() {
-    for backbone in [tiny_pilotnet(), tiny_transfuser()] {
+    for backbone in [tiny_pilotnet(), tiny_transfuser(), tiny_transfuser_normed()] {
         let (n_tokens, d) = backbone.token_shape().unwrap();
         for (name, cond) in tiny_conditionings() {
             let model = Model::new(&tiny_config(backbone.clone(), cond), 1).unwrap();
@@ -103,7 +115,7 @@ fn every_backbone_and_conditioning_has_the_right_shapes() {
 
 #[test]
 fn every_variable_of_every_network_gets_a_gradient() {
-    for backbone in [tiny_pilotnet(), tiny_transfuser()] {
+    for backbone in [tiny_pilotnet(), tiny_transfuser(), tiny_transfuser_normed()] {
         for (name, cond) in tiny_conditionings() {
             let model = Model::new(&tiny_config(backbone.clone(), cond), 3).unwrap();
             let x = images(backbone.input(), 4, 4);
