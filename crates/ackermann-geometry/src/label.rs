@@ -309,9 +309,9 @@ fn anchors(timestamps: Option<&[Timestamp]>, n: usize, lag_s: f64) -> Result<Vec
             if after == n {
                 return (target - ts[n - 1].as_nanos() <= half_last_ns).then_some(n - 1);
             }
-            // `after > i` since the lag is positive; pick the nearer of it and its predecessor.
+            // `after > i ≥ 0` since the lag is positive; pick the nearer of it and its predecessor.
             let before = after - 1;
-            if after > i && target - ts[before].as_nanos() < ts[after].as_nanos() - target {
+            if target - ts[before].as_nanos() < ts[after].as_nanos() - target {
                 Some(before)
             } else {
                 Some(after)

@@ -633,33 +633,39 @@ fn closed_loop_details(o: &mut String, r: &Report, expert: &ClosedLoopSummary) {
     let _ = writeln!(o, "| expert | {} |", cells(expert));
 }
 
+/// Per-drive `(key, frames, MSE)` scores pooled per key, in first-seen order: `(key, frames,
+/// frame-weighted MSE)`.
+fn pooled_mse<K: PartialEq>(scores: impl Iterator<Item = (K, usize, f64)>) -> Vec<(K, usize, f64)> {
+    let mut pooled: Vec<(K, usize, f64)> = Vec::new();
+    for (key, n, mse) in scores {
+        match pooled.iter_mut().find(|p| p.0 == key) {
+            Some(p) => {
+                p.1 += n;
+                p.2 += mse * n as f64;
+            }
+            None => pooled.push((key, n, mse * n as f64)),
+        }
+    }
+    for p in &mut pooled {
+        p.2 /= p.1.max(1) as f64;
+    }
+    pooled
+}
+
 /// The pseudo labels against the expert's command at several look-aheads (drives that record
 /// the command).
 fn lead_table(o: &mut String, r: &Report) {
-    let mut pooled: Vec<(String, usize, usize, f64)> = Vec::new();
-    for (_, l) in &r.labels {
-        for s in &l.lead_scores {
-            match pooled
-                .iter_mut()
-                .find(|p| p.0 == s.predictor && p.1 == s.lead_frames)
-            {
-                Some(p) => {
-                    p.3 += s.mse_rad2 * s.valid as f64;
-                    p.2 += s.valid;
-                }
-                None => pooled.push((
-                    s.predictor.clone(),
-                    s.lead_frames,
-                    s.valid,
-                    s.mse_rad2 * s.valid as f64,
-                )),
-            }
-        }
-    }
+    // ((predictor, lead), frames, MSE)
+    let pooled = pooled_mse(
+        r.labels
+            .iter()
+            .flat_map(|(_, l)| &l.lead_scores)
+            .map(|s| ((s.predictor.clone(), s.lead_frames), s.valid, s.mse_rad2)),
+    );
     if pooled.is_empty() {
         return;
     }
-    let mut leads: Vec<usize> = pooled.iter().map(|p| p.1).collect();
+    let mut leads: Vec<usize> = pooled.iter().map(|p| p.0.1).collect();
     leads.sort_unstable();
     leads.dedup();
     let chosen = r
@@ -680,7 +686,7 @@ fn lead_table(o: &mut String, r: &Report) {
             .join(" | "),
         "---|".repeat(leads.len())
     );
-    let mut names: Vec<&str> = pooled.iter().map(|p| p.0.as_str()).collect();
+    let mut names: Vec<&str> = pooled.iter().map(|p| p.0.0.as_str()).collect();
     names.dedup();
     for name in names {
         let cells: Vec<String> = leads
@@ -688,8 +694,8 @@ fn lead_table(o: &mut String, r: &Report) {
             .map(|l| {
                 pooled
                     .iter()
-                    .find(|p| p.0 == name && p.1 == *l)
-                    .map_or("—".into(), |p| format!("{:.5}", p.3 / p.2.max(1) as f64))
+                    .find(|p| p.0.0 == name && p.0.1 == *l)
+                    .map_or("—".into(), |p| format!("{:.5}", p.2))
             })
             .collect();
         let _ = writeln!(o, "| {name} | {} |", cells.join(" | "));
@@ -699,33 +705,18 @@ fn lead_table(o: &mut String, r: &Report) {
 /// The estimators (`ssil label --estimator`, `--lag-s`) against the expert's command of the same
 /// frame, pooled over the drives that record it.
 fn estimator_table(o: &mut String, r: &Report) {
-    // (estimator, k, lag) → (frames, sum of squared errors)
-    let mut pooled: Vec<(String, usize, f64, usize, f64)> = Vec::new();
-    for (_, l) in &r.labels {
-        for s in &l.estimator_scores {
-            match pooled
-                .iter_mut()
-                .find(|p| p.0 == s.estimator && p.1 == s.k && p.2 == s.lag_s)
-            {
-                Some(p) => {
-                    p.3 += s.valid;
-                    p.4 += s.mse_rad2 * s.valid as f64;
-                }
-                None => pooled.push((
-                    s.estimator.clone(),
-                    s.k,
-                    s.lag_s,
-                    s.valid,
-                    s.mse_rad2 * s.valid as f64,
-                )),
-            }
-        }
-    }
+    // ((estimator, k, lag), frames, MSE)
+    let pooled = pooled_mse(
+        r.labels
+            .iter()
+            .flat_map(|(_, l)| &l.estimator_scores)
+            .map(|s| ((s.estimator.clone(), s.k, s.lag_s), s.valid, s.mse_rad2)),
+    );
     if pooled.is_empty() {
         return;
     }
-    let mse = |p: &(String, usize, f64, usize, f64)| p.4 / p.3.max(1) as f64;
-    let mut lags: Vec<f64> = pooled.iter().map(|p| p.2).collect();
+    let mse = |p: &((String, usize, f64), usize, f64)| p.2;
+    let mut lags: Vec<f64> = pooled.iter().map(|p| p.0.2).collect();
     lags.sort_by(f64::total_cmp);
     lags.dedup();
     let _ = writeln!(
@@ -739,7 +730,7 @@ fn estimator_table(o: &mut String, r: &Report) {
             .join(" | "),
         "---|".repeat(lags.len())
     );
-    let mut rows: Vec<(String, usize)> = pooled.iter().map(|p| (p.0.clone(), p.1)).collect();
+    let mut rows: Vec<(String, usize)> = pooled.iter().map(|p| (p.0.0.clone(), p.0.1)).collect();
     rows.dedup();
     for (estimator, k) in &rows {
         let cells: Vec<String> = lags
@@ -747,7 +738,7 @@ fn estimator_table(o: &mut String, r: &Report) {
             .map(|lag| {
                 pooled
                     .iter()
-                    .find(|p| p.0 == *estimator && p.1 == *k && p.2 == *lag)
+                    .find(|p| p.0.0 == *estimator && p.0.1 == *k && p.0.2 == *lag)
                     .map_or("—".into(), |p| format!("{:.5}", mse(p)))
             })
             .collect();
@@ -755,19 +746,19 @@ fn estimator_table(o: &mut String, r: &Report) {
     }
     let paper = pooled
         .iter()
-        .find(|p| p.0 == "backward" && p.1 == 1 && p.2 == 0.0)
+        .find(|p| p.0.0 == "backward" && p.0.1 == 1 && p.0.2 == 0.0)
         .map(mse);
     let best = pooled
         .iter()
-        .filter(|p| !(p.0 == "backward" && p.2 == 0.0))
+        .filter(|p| !(p.0.0 == "backward" && p.0.2 == 0.0))
         .min_by(|a, b| mse(a).total_cmp(&mse(b)));
     if let (Some(paper), Some(best)) = (paper, best) {
         let _ = writeln!(
             o,
             "\nBest: {} k = {} at lag {:.1} s, {:.5} rad², {:.2}× the paper's backward k = 1 ({paper:.5}).",
-            best.0,
-            best.1,
-            best.2,
+            best.0.0,
+            best.0.1,
+            best.0.2,
             mse(best),
             mse(best) / paper.max(1e-12)
         );
@@ -970,4 +961,20 @@ pub fn write(
     files.insert(0, json);
     files.insert(0, md);
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pooled_mse_weights_each_drive_by_its_frames_and_keeps_first_seen_order() {
+        let pooled = pooled_mse([("b", 10, 1.0), ("a", 5, 4.0), ("b", 30, 3.0), ("a", 0, 9.0)].into_iter());
+        assert_eq!(pooled.len(), 2);
+        assert_eq!((pooled[0].0, pooled[0].1), ("b", 40));
+        assert!((pooled[0].2 - 2.5).abs() < 1e-12);
+        assert_eq!((pooled[1].0, pooled[1].1), ("a", 5));
+        assert!((pooled[1].2 - 4.0).abs() < 1e-12);
+        assert!(pooled_mse(std::iter::empty::<(u8, usize, f64)>()).is_empty());
+    }
 }
