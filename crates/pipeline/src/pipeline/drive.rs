@@ -11,6 +11,7 @@ use std::sync::atomic::Ordering;
 use anyhow::{Context as _, bail};
 use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
 use driving_sim::{Leaderboard, RouteScore, RouteStatus, SimConfig, Simulation, VehicleConfig, World};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::learn::{INTERRUPTED, Policy};
@@ -170,118 +171,48 @@ pub fn run(
     for (weather, seed) in &plan.episodes {
         worlds.push((World::new(&spec, *seed)?, weather.clone(), *seed));
     }
-    let mut drives = Vec::new();
-    for (world, weather, seed) in &worlds {
-        let routes = match plan.route_length_m {
-            Some(len) => world.evaluation_routes_with(plan.routes, len)?,
-            None => world.evaluation_routes()?.into_iter().take(plan.routes).collect(),
-        };
-        drives.extend(routes.into_iter().map(|r| (r, world, weather.clone(), *seed)));
-    }
+    let drives = drives_of(plan, &worlds)?;
     let total: usize = drives
         .iter()
         .map(|(r, ..)| frames_for(&config, r.length_m()))
         .sum();
+    let episode_of: Vec<(String, u64)> = drives.iter().map(|(_, _, w, s)| (w.clone(), *s)).collect();
     let bar = progress_bar(total, "frames", format!("closed loop {label}"));
+    // Routes at once over the rayon pool: one route's loop (physics, a camera frame, a batch-1
+    // forward pass) keeps the cores only partly busy. Every route owns its simulation and
+    // buffers, and the kernels split their work by the pool's size alone, so no result depends
+    // on which routes run together.
+    let outcomes: Vec<DriveOutcome> = drives
+        .into_par_iter()
+        .enumerate()
+        .map(|(r, (route, world, weather, _))| {
+            let episode = Episode {
+                world,
+                weather: &weather,
+            };
+            let mcap = (record && r == 0).then(|| dir.join("drive.mcap"));
+            drive_route(
+                route,
+                &episode,
+                &config,
+                policy,
+                plan.stall_time_s,
+                mcap.as_deref(),
+                &bar,
+            )
+        })
+        .collect::<anyhow::Result<_>>()?;
     let mut scores = Vec::new();
     let mut stalled_routes = Vec::new();
     let mut traces = Vec::new();
     let mut files = Vec::new();
-    let mut pixels = policy.map(|p| vec![0f32; p.model.config().backbone.input().len()]);
-    for (r, (route, world, weather, seed)) in drives.into_iter().enumerate() {
-        let mut trace = Trace {
-            route_xy: route.points().iter().map(|p| p.position_m).collect(),
-            ..Trace::default()
-        };
-        let mut config = config.clone();
-        config.weather = Some(weather.clone());
-        let max_frames = frames_for(&config, route.length_m());
-        let frame_period_ns = config.frame_period_ns;
-        let mut sim = Simulation::new(world, route, config)?;
-        let mut writer = if record && r == 0 {
-            let tmp = dir.join("drive.mcap.tmp");
-            let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
-            Some((
-                BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?,
-                tmp,
-            ))
-        } else {
-            None
-        };
-        let mut cmd = 0.0;
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let stall_frames = plan
-            .stall_time_s
-            .map(|s| (s * 1e9 / frame_period_ns as f64).ceil() as usize);
-        let (mut best_rc, mut since_progress, mut stalled) = (0.0f64, 0usize, false);
-        for _ in 0..max_frames {
-            if INTERRUPTED.load(Ordering::Relaxed) {
-                bail!("interrupted");
-            }
-            let rec = match policy {
-                None => sim.step()?,
-                Some(_) => sim.step_with_steering(cmd)?,
-            };
-            let Some(rec) = rec else { break };
-            bar.inc(1);
-            if let Some(limit) = stall_frames {
-                let rc = sim.score().route_completion_pct;
-                if rc > best_rc + 1e-9 {
-                    (best_rc, since_progress) = (rc, 0);
-                } else {
-                    since_progress += 1;
-                }
-                if since_progress >= limit {
-                    stalled = true;
-                    break;
-                }
-            }
-            if let Some(p) = rec.frame.world_from_vehicle {
-                trace.ego_xy.push([p.translation.x, p.translation.y]);
-            }
-            trace.steering_rad.push(rec.applied_steering_wheel_angle_rad);
-            if let (Some(p), Some(buf)) = (policy, pixels.as_mut()) {
-                let cam = rec
-                    .frame
-                    .camera
-                    .as_ref()
-                    .context("the simulator rendered no camera image")?;
-                let img = fit_to(cam.image.clone(), p.model.config().backbone.input());
-                normalise_into(img.as_raw(), buf);
-                let instruction = rec.frame.instruction.map_or(0, dataset::Instruction::index);
-                let y = p.model.predict_pixels(buf, &[instruction])?;
-                cmd = f64::from(y[0]) * p.target_scale_rad;
-                if !cmd.is_finite() {
-                    bail!("the network steered {cmd}");
-                }
-            }
-            // Last: the frame moves to the writing thread.
-            if let Some((w, tmp)) = writer.as_mut() {
-                let label = ExpertLabel {
-                    steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
-                    wheel_angle_rad: rec.expert.wheel_angle_rad,
-                };
-                w.write_frame(rec.frame, Some(label))
-                    .with_context(|| format!("{}: cannot write", tmp.display()))?;
-            }
-        }
-        if let Some((w, tmp)) = writer {
-            let mut sink = w
-                .finish()
-                .with_context(|| format!("{}: cannot write", tmp.display()))?;
-            std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
-            drop(sink);
-            let bag = dir.join("drive.mcap");
-            std::fs::rename(&tmp, &bag)
-                .with_context(|| format!("{}: cannot move into place", bag.display()))?;
-            files.push(bag);
-        }
-        let score = sim.score();
-        if stalled && score.status == RouteStatus::Running {
+    for (outcome, (weather, seed)) in outcomes.into_iter().zip(episode_of) {
+        if outcome.stalled && outcome.score.status == RouteStatus::Running {
             stalled_routes.push(scores.len());
         }
-        scores.push((score, weather, seed));
-        traces.push(trace);
+        files.extend(outcome.mcap);
+        scores.push((outcome.score, weather, seed));
+        traces.push(outcome.trace);
     }
     bar.finish_and_clear();
     let plain: Vec<RouteScore> = scores.iter().map(|(s, _, _)| s.clone()).collect();
@@ -323,6 +254,147 @@ pub fn run(
         },
         files,
     ))
+}
+
+/// Every (route, town, weather, seed) of `plan`, episode by episode.
+fn drives_of<'w>(
+    plan: &EvalPlan,
+    worlds: &'w [(World, String, u64)],
+) -> anyhow::Result<Vec<(driving_sim::Route, &'w World, String, u64)>> {
+    let mut drives = Vec::new();
+    for (world, weather, seed) in worlds {
+        let routes = match plan.route_length_m {
+            Some(len) => world.evaluation_routes_with(plan.routes, len)?,
+            None => world.evaluation_routes()?.into_iter().take(plan.routes).collect(),
+        };
+        drives.extend(routes.into_iter().map(|r| (r, world, weather.clone(), *seed)));
+    }
+    Ok(drives)
+}
+
+/// Where one route is driven: the town (built with the episode's seed) and the weather.
+struct Episode<'a> {
+    world: &'a World,
+    weather: &'a str,
+}
+
+/// One drive's result.
+struct DriveOutcome {
+    score: RouteScore,
+    /// Ended by `closed_loop.stall_time_s` without progress.
+    stalled: bool,
+    trace: Trace,
+    /// The drive as MCAP, when it was recorded.
+    mcap: Option<PathBuf>,
+}
+
+/// Drives `route` of `episode` with `policy` (`None`: the expert) until it completes, fails,
+/// stalls or reaches the route timeout; records it as MCAP at `mcap` when given.
+fn drive_route(
+    route: driving_sim::Route,
+    episode: &Episode<'_>,
+    config: &SimConfig,
+    policy: Option<&Policy>,
+    stall_time_s: Option<f64>,
+    mcap: Option<&Path>,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<DriveOutcome> {
+    let mut trace = Trace {
+        route_xy: route.points().iter().map(|p| p.position_m).collect(),
+        ..Trace::default()
+    };
+    let mut config = config.clone();
+    config.weather = Some(episode.weather.to_owned());
+    let max_frames = frames_for(&config, route.length_m());
+    let frame_period_ns = config.frame_period_ns;
+    let mut sim = Simulation::new(episode.world, route, config)?;
+    let mut writer = match mcap {
+        Some(bag) => {
+            let tmp = bag.with_extension("mcap.tmp");
+            let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
+            Some((
+                BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?,
+                tmp,
+                bag,
+            ))
+        }
+        None => None,
+    };
+    let mut pixels = policy.map(|p| vec![0f32; p.model.config().backbone.input().len()]);
+    let mut cmd = 0.0;
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let stall_frames = stall_time_s.map(|s| (s * 1e9 / frame_period_ns as f64).ceil() as usize);
+    let (mut best_rc, mut since_progress, mut stalled) = (0.0f64, 0usize, false);
+    for _ in 0..max_frames {
+        if INTERRUPTED.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        let rec = match policy {
+            None => sim.step()?,
+            Some(_) => sim.step_with_steering(cmd)?,
+        };
+        let Some(rec) = rec else { break };
+        bar.inc(1);
+        if let Some(limit) = stall_frames {
+            let rc = sim.score().route_completion_pct;
+            if rc > best_rc + 1e-9 {
+                (best_rc, since_progress) = (rc, 0);
+            } else {
+                since_progress += 1;
+            }
+            if since_progress >= limit {
+                stalled = true;
+                break;
+            }
+        }
+        if let Some(p) = rec.frame.world_from_vehicle {
+            trace.ego_xy.push([p.translation.x, p.translation.y]);
+        }
+        trace.steering_rad.push(rec.applied_steering_wheel_angle_rad);
+        if let (Some(p), Some(buf)) = (policy, pixels.as_mut()) {
+            let cam = rec
+                .frame
+                .camera
+                .as_ref()
+                .context("the simulator rendered no camera image")?;
+            let img = fit_to(cam.image.clone(), p.model.config().backbone.input());
+            normalise_into(img.as_raw(), buf);
+            let instruction = rec.frame.instruction.map_or(0, dataset::Instruction::index);
+            let y = p.model.predict_pixels(buf, &[instruction])?;
+            cmd = f64::from(y[0]) * p.target_scale_rad;
+            if !cmd.is_finite() {
+                bail!("the network steered {cmd}");
+            }
+        }
+        // Last: the frame moves to the writing thread.
+        if let Some((w, tmp, _)) = writer.as_mut() {
+            let label = ExpertLabel {
+                steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
+                wheel_angle_rad: rec.expert.wheel_angle_rad,
+            };
+            w.write_frame(rec.frame, Some(label))
+                .with_context(|| format!("{}: cannot write", tmp.display()))?;
+        }
+    }
+    let mcap = match writer {
+        Some((w, tmp, bag)) => {
+            let mut sink = w
+                .finish()
+                .with_context(|| format!("{}: cannot write", tmp.display()))?;
+            std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
+            drop(sink);
+            std::fs::rename(&tmp, bag)
+                .with_context(|| format!("{}: cannot move into place", bag.display()))?;
+            Some(bag.to_path_buf())
+        }
+        None => None,
+    };
+    Ok(DriveOutcome {
+        score: sim.score(),
+        stalled,
+        trace,
+        mcap,
+    })
 }
 
 /// Frames to simulate for a route of `length_m`: the CARLA route timeout of `config`'s
@@ -374,4 +446,94 @@ pub fn stage(
         ),
     );
     Ok(d)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use driving_net::{ConditioningConfig, Model, NetConfig};
+
+    use super::*;
+
+    /// The routes run at once over the pool; each must score exactly as when driven alone.
+    #[test]
+    fn routes_driven_at_once_score_as_when_driven_one_by_one() {
+        let town = "town10";
+        let weathers = World::new(&town_spec(town).unwrap(), 1)
+            .unwrap()
+            .weather_names()
+            .to_vec();
+        let plan = EvalPlan {
+            town: town.into(),
+            routes: 1,
+            route_length_m: Some([40.0, 100.0]),
+            episodes: (1..=3_u64)
+                .map(|s| (weathers[s as usize % weathers.len()].clone(), s))
+                .collect(),
+            stall_time_s: Some(3.0),
+        };
+        let policy = Policy {
+            model: Model::new(&NetConfig::pilotnet_cpu(ConditioningConfig::Selection), 7).unwrap(),
+            // Small random steering: the drives last a while before they fail or complete.
+            target_scale_rad: 0.3,
+        };
+        let vehicle = SimConfig::default_q7().vehicle;
+        let dir = std::env::temp_dir().join(format!("ssil-drive-at-once-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (summary, _) = run(&plan, &vehicle, Some(&policy), false, "test", &dir).unwrap();
+        let traces: Vec<Trace> =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("traces.json")).unwrap()).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+
+        let mut config = SimConfig::default_q7();
+        config.vehicle = vehicle;
+        config.lidar = None;
+        let spec = town_spec(town).unwrap();
+        let worlds: Vec<_> = plan
+            .episodes
+            .iter()
+            .map(|(w, s)| (World::new(&spec, *s).unwrap(), w.clone(), *s))
+            .collect();
+        let drives = drives_of(&plan, &worlds).unwrap();
+        assert_eq!(drives.len(), 3);
+        assert_eq!(summary.routes.len(), 3);
+        let bar = indicatif::ProgressBar::hidden();
+        for (r, (route, world, weather, seed)) in drives.into_iter().enumerate() {
+            let episode = Episode {
+                world,
+                weather: &weather,
+            };
+            let alone = drive_route(
+                route,
+                &episode,
+                &config,
+                Some(&policy),
+                plan.stall_time_s,
+                None,
+                &bar,
+            )
+            .unwrap();
+            let got = &summary.routes[r];
+            assert_eq!(
+                (got.weather.as_str(), got.seed),
+                (weather.as_str(), seed),
+                "route {r}"
+            );
+            assert!(alone.trace.ego_xy.len() > 10, "route {r} ended at once");
+            assert_eq!(
+                got.route_completion_pct.to_bits(),
+                alone.score.route_completion_pct.to_bits(),
+                "route {r}"
+            );
+            assert_eq!(
+                got.duration_s.to_bits(),
+                alone.score.duration_s.to_bits(),
+                "route {r}"
+            );
+            // Through JSON as traces.json went (serde_json's parser may round the last bit).
+            let alone: Trace = serde_json::from_str(&serde_json::to_string(&alone.trace).unwrap()).unwrap();
+            assert_eq!(traces[r].ego_xy, alone.ego_xy, "route {r}");
+            assert_eq!(traces[r].steering_rad, alone.steering_rad, "route {r}");
+        }
+    }
 }
