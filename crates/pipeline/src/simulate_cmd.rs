@@ -183,16 +183,9 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         .file_stem()
         .map_or_else(|| args.town.clone(), |s| s.to_string_lossy().into_owned());
     let mut out = Vec::new();
-    // Route r drives the town's weathers in turn, from the one the seed draws.
-    let weathers = world.weather_names().to_vec();
-    let first = weathers
-        .iter()
-        .position(|w| *w == world.weather().name)
-        .unwrap_or(0);
-    for r in 0..args.routes {
+    let weathers = drive_weathers(&world, args.routes);
+    for (r, weather) in (0..args.routes).zip(weathers) {
         let route = world.sample_route(r, 200.0, 5000.0)?;
-        #[allow(clippy::cast_possible_truncation)] // r < routes, a small count
-        let weather = weathers[(first + r as usize) % weathers.len()].clone();
         config.weather = Some(weather.clone());
         #[allow(clippy::cast_precision_loss)]
         let horizon_s = max_frames as f64 * config.frame_period_ns as f64 * 1e-9;
@@ -369,4 +362,52 @@ pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The weathers of a town's first `routes` recorded drives: route r drives the town's weathers
+/// in turn, from the one the seed draws. The pipeline's training-town diagnostic drives the same.
+#[must_use]
+pub fn drive_weathers(world: &World, routes: u64) -> Vec<String> {
+    let weathers = world.weather_names();
+    let first = weathers
+        .iter()
+        .position(|w| *w == world.weather().name)
+        .unwrap_or(0);
+    (0..routes)
+        .map(|r| {
+            #[allow(clippy::cast_possible_truncation)] // r modulo a small count
+            let i = (first as u64 + r) % weathers.len().max(1) as u64;
+            weathers[i as usize].clone()
+        })
+        .collect()
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drives_take_the_towns_weathers_in_turn_from_the_seeds() {
+        for seed in [1, 2, 3] {
+            let world = World::new(&town_spec("town01").unwrap(), seed).unwrap();
+            let names = world.weather_names().to_vec();
+            assert!(names.len() >= 2, "town01 has {} weathers", names.len());
+            let routes = names.len() as u64 + 1;
+            let got = drive_weathers(&world, routes);
+            assert_eq!(got.len(), names.len() + 1);
+            assert_eq!(
+                got[0],
+                world.weather().name,
+                "seed {seed}: the first drive is the seed's weather"
+            );
+            // Every weather once before any repeats, then the cycle starts over.
+            let mut first_round = got[..names.len()].to_vec();
+            first_round.sort();
+            let mut all = names.clone();
+            all.sort();
+            assert_eq!(first_round, all, "seed {seed}");
+            assert_eq!(got[names.len()], got[0]);
+        }
+    }
 }

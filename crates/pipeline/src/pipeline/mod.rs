@@ -588,7 +588,7 @@ fn closed_loops(
 }
 
 /// The closed loop's plans: the test town in each weather (each with its episode seed), and the
-/// first training town in the weather of its first training drive when the diagnostic is on.
+/// first training town in each weather of its training drives when the diagnostic is on.
 fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<EvalPlan>)> {
     let c = &cfg.closed_loop;
     let test_world = World::new(&town_spec(&cfg.simulate.test_town)?, cfg.seed)?;
@@ -610,7 +610,12 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
                 town: town.clone(),
                 routes: c.routes,
                 route_length_m: c.route_length_m,
-                episodes: vec![(world.weather().name.to_owned(), cfg.seed)],
+                // Every weather it was trained in, one route set each, with the same seed as
+                // its training drives (so the same town layout).
+                episodes: crate::simulate_cmd::drive_weathers(&world, cfg.simulate.routes_per_town)
+                    .into_iter()
+                    .map(|w| (w, cfg.seed))
+                    .collect(),
                 stall_time_s: c.stall_time_s,
             })
         }

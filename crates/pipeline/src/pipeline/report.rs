@@ -575,12 +575,15 @@ fn closed_loop_details(o: &mut String, r: &Report, expert: &ClosedLoopSummary) {
     }
     let _ = writeln!(o, "{}", row("expert", expert));
     if let Some(e) = &r.expert_training_town {
+        let weathers: Vec<&str> = e.per_weather.iter().map(|w| w.weather.as_str()).collect();
         let _ = writeln!(
             o,
-            "\nDiagnostic: the same models in the training town {} ({}), where they learnt to drive: it separates \
-             \"cannot drive\" from \"cannot generalise\".\n\n| model | RC % | DS % |\n|---|---|---|",
+            "\nDiagnostic: the same models in the training town {} ({} drives: its evaluation routes in {}, the \
+             weathers of its training drives), where they learnt to drive: it separates \"cannot drive\" from \
+             \"cannot generalise\".\n\n| model | RC % | DS % |\n|---|---|---|",
             e.town,
-            e.per_weather.first().map_or("", |w| w.weather.as_str())
+            e.routes.len(),
+            weathers.join(", ")
         );
         for m in &r.models {
             if let Some(c) = &m.closed_loop_training_town {
