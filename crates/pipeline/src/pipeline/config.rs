@@ -157,6 +157,12 @@ pub struct TrainSettings {
     /// drawn per sample and epoch from the seed).
     #[serde(default)]
     pub augment: bool,
+    /// The seed of the networks' initialisation, sample order and augmentation (default: the
+    /// run's `seed`, which also draws the data). Another value retrains the same data from
+    /// another start: the spread of the scores over training seeds is the noise floor of a
+    /// comparison between two models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
 }
 
 /// The backbone of a model.
@@ -370,6 +376,7 @@ impl PipelineConfig {
                     degenerate_weight: 1.0,
                     checkpoint_every_steps: 2,
                     augment: true,
+                    seed: None,
                 },
                 models: both(Pilotnet, Caca).to_vec(),
                 closed_loop: ClosedLoopSettings {
@@ -416,6 +423,7 @@ impl PipelineConfig {
                     degenerate_weight: 1.0,
                     checkpoint_every_steps: 25,
                     augment: true,
+                    seed: None,
                 },
                 models: [both(Pilotnet, Caca), both(Transfuser, Caca)].concat(),
                 closed_loop: ClosedLoopSettings {
@@ -475,6 +483,7 @@ impl PipelineConfig {
                         degenerate_weight: 1.0,
                         checkpoint_every_steps: 200,
                         augment: true,
+                        seed: None,
                     },
                     models,
                     closed_loop: ClosedLoopSettings {

@@ -288,7 +288,14 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Model
     }
     let key_config = (spec, spec.net_config(), &cfg.train, cfg.seed);
     let trained = runner.run(&name, &key_config, &inputs, |ctx| {
-        learn::train(spec, &cfg.train, cfg.seed, c.drives, None, ctx)
+        learn::train(
+            spec,
+            &cfg.train,
+            cfg.train.seed.unwrap_or(cfg.seed),
+            c.drives,
+            None,
+            ctx,
+        )
     })?;
     let t = &trained.summary;
     say(
@@ -688,7 +695,14 @@ fn feature_learning(
         }
         let key_config = (sil, &cfg.train, cfg.seed, fine_tune.is_some());
         let t = runner.run(&name, &key_config, &inputs, |ctx| {
-            learn::train(&sil, &cfg.train, cfg.seed, &small, fine_tune.as_ref(), ctx)
+            learn::train(
+                &sil,
+                &cfg.train,
+                cfg.train.seed.unwrap_or(cfg.seed),
+                &small,
+                fine_tune.as_ref(),
+                ctx,
+            )
         })?;
         say(
             &name,
