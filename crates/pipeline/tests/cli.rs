@@ -852,3 +852,187 @@ fn pipeline_trains_and_tests_on_recorded_bags_without_a_closed_loop() {
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", err(&o));
 }
+
+/// Every stage below `dir`: name → (key, outputs as `path=blake3`, sorted).
+fn stage_manifests(dir: &Path) -> std::collections::BTreeMap<String, (String, Vec<String>)> {
+    let mut found = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.file_name().is_some_and(|n| n == "stage.json") {
+                let v: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+                let mut outputs: Vec<String> = v["outputs"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|o| {
+                        format!(
+                            "{}={}",
+                            o["path"].as_str().unwrap(),
+                            o["blake3"].as_str().unwrap()
+                        )
+                    })
+                    .collect();
+                outputs.sort();
+                found.insert(
+                    v["stage"].as_str().unwrap().to_owned(),
+                    (v["key"].as_str().unwrap().to_owned(), outputs),
+                );
+            }
+        }
+    }
+    found
+}
+
+/// The `[  done]` stages of a run's stderr.
+fn done_stages(stderr: &str) -> std::collections::BTreeSet<String> {
+    stderr
+        .lines()
+        .filter_map(|l| l.split("[  done] ").nth(1))
+        .filter_map(|rest| rest.split(':').next())
+        .map(str::to_owned)
+        .collect()
+}
+
+#[test]
+fn shards_split_the_data_stages_disjointly_and_gather_into_the_single_run() {
+    let dir = TempDir::new("shards");
+    let err = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
+    // Two training towns and the test town: three work items, one per shard of 3.
+    let config = dir.file(
+        "shards.toml",
+        "[simulate]\ntrain_towns = [\"town01\", \"town02\"]\nseconds_per_route = 4.0\ntest_seconds = 2.0\n\
+         [train]\nepochs = 1\nbatch_size = 8\n\
+         [closed_loop]\nroute_length_m = [40.0, 100.0]\nweathers = [\"clear_noon\"]\ntraining_town_diagnostic = false\n",
+    );
+    let cmd = |out: &str, shard: &str| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_ssil"));
+        c.args([
+            "pipeline",
+            "--preset",
+            "smoke",
+            "--config",
+            s(&config),
+            "--out-dir",
+        ])
+        .arg(dir.0.join(out))
+        .args(["--shard", shard]);
+        c
+    };
+
+    // The whole data set in one process (shard 0 of 1).
+    let single = cmd("single", "0/1").output().unwrap();
+    assert!(single.status.success(), "{}", err(&single));
+    let all = done_stages(&err(&single));
+    for stage in [
+        "simulate/town01",
+        "simulate/town02",
+        "simulate/town10",
+        "labels/town02-s1-r0",
+        "frames/town10-s1-r0",
+    ] {
+        assert!(all.contains(stage), "{stage} not run:\n{}", err(&single));
+    }
+    assert!(
+        !all.iter().any(|s| s.starts_with("train/")),
+        "a shard trained: {all:?}"
+    );
+
+    // Shard 1 is killed inside its first stage, then rerun while shards 0 and 2 (shard 0
+    // twice, racing for the same stages) run at once.
+    let mut victim = cmd("sharded", "1/3")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let lock = dir.0.join("sharded/simulate/town02.lock");
+    let t0 = std::time::Instant::now();
+    while !lock.exists() && t0.elapsed() < std::time::Duration::from_secs(120) {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    victim.kill().unwrap();
+    victim.wait().unwrap();
+    let spawn = |shard: &str| {
+        cmd("sharded", shard)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let running: Vec<_> = ["0/3", "0/3", "1/3", "2/3"].into_iter().map(spawn).collect();
+    let outputs: Vec<Output> = running
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    for o in &outputs {
+        assert!(o.status.success(), "{}", err(o));
+        assert!(err(o).contains("its data stages are done"), "{}", err(o));
+    }
+    // Disjoint: no stage was computed by two processes (the racing twin reused or waited);
+    // together they did every stage of the single run.
+    let mut union = std::collections::BTreeSet::new();
+    for o in &outputs {
+        for stage in done_stages(&err(o)) {
+            assert!(union.insert(stage.clone()), "{stage} computed twice");
+        }
+    }
+    assert!(union.is_subset(&all), "{union:?} vs {all:?}");
+    // Byte for byte: the same stages, keys and output hashes as the single process's.
+    assert_eq!(
+        stage_manifests(&dir.0.join("sharded")),
+        stage_manifests(&dir.0.join("single"))
+    );
+
+    // A shard of another count, or of other settings, is refused, naming the plan.
+    let o = cmd("sharded", "0/2").output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        err(&o).contains("shard-plan.json") && err(&o).contains("3 shards"),
+        "{}",
+        err(&o)
+    );
+    let other = dir.file("other.toml", "seed = 9\n");
+    let o = Command::new(env!("CARGO_BIN_EXE_ssil"))
+        .args([
+            "pipeline",
+            "--preset",
+            "smoke",
+            "--config",
+            s(&other),
+            "--out-dir",
+        ])
+        .arg(dir.0.join("sharded"))
+        .args(["--shard", "2/3"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err(&o).contains("disagree on the run's key"), "{}", err(&o));
+
+    // The run without --shard finds every shard's data stages (a dry run: nothing runs).
+    let o = Command::new(env!("CARGO_BIN_EXE_ssil"))
+        .args([
+            "pipeline",
+            "--preset",
+            "smoke",
+            "--config",
+            s(&config),
+            "--dry-run",
+            "--out-dir",
+        ])
+        .arg(dir.0.join("sharded"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", err(&o));
+    for stage in &all {
+        assert!(
+            err(&o).contains(&format!("[cached] {stage} ")),
+            "{stage}:\n{}",
+            err(&o)
+        );
+    }
+}

@@ -55,7 +55,7 @@ const PIPELINE_BASE: [&str; 4] = [
 /// Files of this crate that compute no stage (wiring, the report, other commands, this
 /// index's scanner); a change to them redoes nothing.
 #[cfg_attr(not(test), allow(dead_code))]
-pub const NOT_STAGE_CODE: [&str; 13] = [
+pub const NOT_STAGE_CODE: [&str; 14] = [
     "crates/pipeline/build.rs",
     "crates/pipeline/src/main.rs",
     "crates/pipeline/src/code_index.rs",
@@ -67,6 +67,7 @@ pub const NOT_STAGE_CODE: [&str; 13] = [
     "crates/pipeline/src/pipeline/mod.rs",
     "crates/pipeline/src/pipeline/report.rs",
     "crates/pipeline/src/pipeline/plots.rs",
+    "crates/pipeline/src/pipeline/shard.rs",
     "datasets/nuscenes/ssil-test.txt",
     "datasets/a2d2/test.txt",
 ];

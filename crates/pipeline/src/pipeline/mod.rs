@@ -30,6 +30,7 @@ pub mod learn;
 mod plots;
 mod report;
 mod samples;
+pub mod shard;
 mod simulate;
 pub mod stage;
 
@@ -47,6 +48,7 @@ use self::drive::EvalPlan;
 use self::labels::LabelsSummary;
 use self::learn::{INTERRUPTED, Policy, STEPS_BEFORE_INTERRUPT, TrainingDrive};
 use self::samples::{FrameIndexSummary, FrameTable};
+use self::shard::{Shard, ShardPlan};
 use self::stage::{Done, Rebuild, Runner, say};
 use crate::fsio::{read_text, write_atomic};
 use crate::simulate_cmd::{SimulateArgs, town_spec};
@@ -83,6 +85,12 @@ pub struct PipelineArgs {
     /// Run nothing: list every stage as cached, stale (and why) or not yet run.
     #[arg(long, visible_alias = "list")]
     pub dry_run: bool,
+    /// Run only shard I of N (0-based) of the data stages (simulation, labels, frames: a
+    /// synthetic run's towns, a recorded run's scenes, item j in shard j mod N) and stop. Every
+    /// shard writes into the same run directory; a run without `--shard` there then reuses
+    /// their outputs, trains and reports (see `docs/scale.md`).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<Shard>,
     /// Stop as if interrupted after this many training steps (shows and tests resuming).
     #[arg(long, hide = true)]
     pub interrupt_after_steps: Option<u64>,
@@ -118,6 +126,9 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
     if !args.dry_run {
         write_atomic(&out.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
     }
+    if let (Some(shard), false) = (args.shard, args.dry_run) {
+        shard::claim_plan(&out, shard, &shard_plan(args, &cfg, shard)?)?;
+    }
     let runner = Runner::new(out.clone(), code::embedded().clone(), rebuild, args.dry_run);
     match run_stages(args, &cfg, &runner) {
         Err(e) if args.dry_run && e.downcast_ref::<stage::NotYetRun>().is_some() => {
@@ -134,7 +145,28 @@ pub fn run(args: &PipelineArgs) -> anyhow::Result<()> {
             args.rebuild.as_deref().unwrap_or_default()
         );
     }
+    if args.shard.is_none() && !args.dry_run {
+        // Every shard's outputs are in: the next sharded run of this directory starts afresh.
+        shard::finish_plan(&out)?;
+    }
     Ok(())
+}
+
+/// What every shard of a run must agree on: the settings, the data's identity and the code.
+fn shard_plan(args: &PipelineArgs, cfg: &PipelineConfig, shard: Shard) -> anyhow::Result<ShardPlan> {
+    let mut h = blake3::Hasher::new();
+    h.update(b"ssil-shard-plan-v1\0");
+    h.update(toml::to_string(cfg)?.as_bytes());
+    h.update(b"\0");
+    h.update(code::program_fingerprint(code::embedded()).hex.as_bytes());
+    if let (Some(kind), Some(root)) = (args.dataset, &args.root) {
+        let root = std::fs::canonicalize(root).unwrap_or_else(|_| root.clone());
+        h.update(format!("\0{kind:?}\0{}\0{:?}", root.display(), args.source).as_bytes());
+    }
+    Ok(ShardPlan {
+        count: shard.count,
+        key: h.finalize().to_hex().to_string(),
+    })
 }
 
 /// Every stage, then the report (not in a dry run).
@@ -160,10 +192,30 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
     let started = Instant::now();
 
     let data = match (args.dataset, &args.root) {
-        (None, _) => synthetic(&cfg, runner)?,
-        (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, runner)?,
+        (None, _) => synthetic(&cfg, runner, args.shard)?,
+        (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, runner, args.shard)?,
         (Some(_), None) => anyhow::bail!("--dataset needs --root"),
     };
+    if let Some(shard) = args.shard {
+        crate::fsio::say_line(&format!(
+            "shard {shard}: its data stages are done ({} training {} and {} test {} of this run's); run without \
+             --shard on {} to gather every shard's, train and report",
+            data.train.len(),
+            if args.dataset.is_some() {
+                "scene(s)"
+            } else {
+                "drive(s)"
+            },
+            data.test.len(),
+            if args.dataset.is_some() {
+                "scene(s)"
+            } else {
+                "drive(s)"
+            },
+            out.display()
+        ));
+        return Ok(());
+    }
 
     // Train, open loop, closed loop.
     let drives: Vec<TrainingDrive> = data
@@ -365,7 +417,7 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Model
 }
 
 /// Stages 1–3 on the synthetic world.
-fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> {
+fn synthetic(cfg: &PipelineConfig, runner: &Runner, shard: Option<Shard>) -> anyhow::Result<Prepared> {
     let s = &cfg.simulate;
     // The simulated vehicle; its labels use the same parameters.
     let vehicle = VehicleParams::audi_q7_etron();
@@ -384,35 +436,45 @@ fn synthetic(cfg: &PipelineConfig, runner: &Runner) -> anyhow::Result<Prepared> 
     };
     // One after another: the simulator and the odometry already keep every core busy (run two
     // at once on 2 cores, each took twice as long).
-    let mut drives = Vec::new();
-    for town in &s.train_towns {
+    // The work items (`--shard`): each training town, then the test town.
+    let owns = |item: usize| shard.is_none_or(|s| s.owns(item));
+    let mut train = Vec::new();
+    for (item, town) in s.train_towns.iter().enumerate() {
+        if !owns(item) {
+            continue;
+        }
         let args = sim(town, s.routes_per_town, s.seconds_per_route, s.lidar_beams, true);
         let d = simulate::stage(runner, &format!("simulate/{}", stem(town)), &args)?;
-        drives.extend(simulate::drives(&d)?);
+        for drive in &simulate::drives(&d)? {
+            let scene = stem(&drive.bag.to_string_lossy());
+            let labels = labels::bag_stage(runner, &format!("labels/{scene}"), drive, &cfg.labels, &vehicle)?;
+            let frames = samples::bag_frames_stage(runner, &scene, drive, Reference::Lidar)?;
+            train.push((scene, labels, frames));
+        }
     }
-    let test = simulate::stage(
-        runner,
-        &format!("simulate/{}", stem(&s.test_town)),
-        &sim(&s.test_town, 1, s.test_seconds, 0, false),
-    )?;
-    let test_drive = simulate::drives(&test)?
-        .into_iter()
-        .next()
-        .context("the test town recorded no drive")?;
-
-    let mut train = Vec::new();
-    for drive in &drives {
-        let scene = stem(&drive.bag.to_string_lossy());
-        let labels = labels::bag_stage(runner, &format!("labels/{scene}"), drive, &cfg.labels, &vehicle)?;
-        let frames = samples::bag_frames_stage(runner, &scene, drive, Reference::Lidar)?;
-        train.push((scene, labels, frames));
+    let mut test_frames = Vec::new();
+    if owns(s.train_towns.len()) {
+        let test = simulate::stage(
+            runner,
+            &format!("simulate/{}", stem(&s.test_town)),
+            &sim(&s.test_town, 1, s.test_seconds, 0, false),
+        )?;
+        let test_drive = simulate::drives(&test)?
+            .into_iter()
+            .next()
+            .context("the test town recorded no drive")?;
+        let test_scene = stem(&test_drive.bag.to_string_lossy());
+        test_frames.push(samples::bag_frames_stage(
+            runner,
+            &test_scene,
+            &test_drive,
+            Reference::Camera,
+        )?);
     }
-    let test_scene = stem(&test_drive.bag.to_string_lossy());
-    let test_frames = samples::bag_frames_stage(runner, &test_scene, &test_drive, Reference::Camera)?;
     let plans = closed_loop_plans(cfg)?;
     Ok(Prepared {
         train,
-        test: vec![test_frames],
+        test: test_frames,
         plans: Some(plans),
         vehicle,
         source: format!(
@@ -464,6 +526,7 @@ fn recorded(
     source: &SourceOptions,
     cfg: &PipelineConfig,
     runner: &Runner,
+    shard: Option<Shard>,
 ) -> anyhow::Result<Prepared> {
     let ds = open_driving(kind, root, source)?;
     let mcap = kind
@@ -522,8 +585,10 @@ fn recorded(
             None => Box::new(|_| Ok(None)),
         }
     };
+    // The work items (`--shard`): the training scenes in order, then the test scenes.
+    let owns = |item: usize| shard.is_none_or(|s| s.owns(item));
     let mut prepared = Vec::new();
-    for &i in &train {
+    for (_, &i) in train.iter().enumerate().filter(|(item, _)| owns(*item)) {
         let scene = stem(&scenes[i]);
         let name = format!("labels/{scene}");
         let labels = labels::scene_stage(runner, &name, ds.as_ref(), i, &identity(i), &cfg.labels, &vehicle)?;
@@ -533,7 +598,11 @@ fn recorded(
         prepared.push((scene, labels, frames));
     }
     let mut test_stages = Vec::new();
-    for &i in &test {
+    for (_, &i) in test
+        .iter()
+        .enumerate()
+        .filter(|(item, _)| owns(train.len() + item))
+    {
         let scene = stem(&scenes[i]);
         test_stages.push(samples::frames_stage(runner, &scene, &identity(i), |dir| {
             samples::extract(ds.as_ref(), i, expert(i).as_ref(), &[], samples::INPUT, dir)

@@ -425,6 +425,9 @@ impl Runner {
             None
         };
         let was_forced = forced.is_some();
+        // Held until the stage is done: another process on this run directory (a shard) waits
+        // for it, then finds the stage done.
+        let _claim = if self.dry_run { None } else { Some(claim(&dir)?) };
         let found = inspect::<T>(name, &dir, &key, &parts, &fingerprint);
         let (reason, old) = match (found, forced) {
             (Found::Done(done), None) => return Ok(done),
@@ -509,6 +512,43 @@ impl Runner {
         }
         Ok(done)
     }
+}
+
+/// The exclusive lock on stage directory `dir`'s `<dir>.lock` beside it (so wiping the
+/// directory keeps it), waiting for another holder when there is one. The kernel releases the
+/// lock when its holder exits, killed or not, so a dead process never blocks a stage.
+///
+/// # Errors
+/// When the lock file cannot be created or locked (naming it).
+fn claim(dir: &Path) -> anyhow::Result<std::fs::File> {
+    let mut name = dir.as_os_str().to_owned();
+    name.push(".lock");
+    let path = PathBuf::from(name);
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("{}: cannot create", parent.display()))?;
+    }
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("{}: cannot open", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => return Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => {
+            say_status(
+                "wait",
+                &dir.display().to_string(),
+                &format!("another process holds {}: waiting for it", path.display()),
+            );
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(e).with_context(|| format!("{}: cannot lock", path.display()));
+        }
+    }
+    file.lock()
+        .with_context(|| format!("{}: cannot lock", path.display()))?;
+    Ok(file)
 }
 
 /// One line per finished stage on stderr, and the same in the log: `[cached] name (code …):
@@ -703,6 +743,58 @@ mod tests {
             d.redo_reason.as_deref(),
             Some("output out.txt is missing or damaged")
         );
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn runners_racing_for_one_stage_run_its_body_once_and_share_its_outputs() {
+        let out = tmp("race");
+        let runs = std::sync::atomic::AtomicUsize::new(0);
+        let body = |ctx: &StageCtx| {
+            runs.fetch_add(1, Ordering::SeqCst);
+            // Long enough that the other runner arrives while this one holds the claim.
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            let f = ctx.dir.join("labels.csv");
+            write_atomic(&f, b"1,2,3")?;
+            Ok((7u32, vec![f]))
+        };
+        // Two runners on one directory, as two shard processes have (each its own lock file
+        // handle, so they exclude each other as processes do).
+        let (a, b) = (runner(&out, "v1"), runner(&out, "v1"));
+        let (da, db) = std::thread::scope(|s| {
+            let ta = s.spawn(|| a.run("labels/d0", &1, &[], body));
+            let tb = s.spawn(|| b.run("labels/d0", &1, &[], body));
+            (ta.join().expect("a"), tb.join().expect("b"))
+        });
+        let (da, db) = (da.expect("run a"), db.expect("run b"));
+        assert_eq!(runs.load(Ordering::SeqCst), 1, "the body ran once");
+        assert_eq!(
+            da.cached as u8 + db.cached as u8,
+            1,
+            "one made it, the other reused it"
+        );
+        assert_eq!(da.outputs, db.outputs);
+        assert_eq!((da.summary, db.summary), (7, 7));
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn a_claim_is_released_when_its_holder_goes_away() {
+        let out = tmp("claim");
+        let dir = out.join("labels/d1");
+        let held = claim(&dir).expect("claim");
+        let lock = out.join("labels/d1.lock");
+        let probe = std::fs::File::open(&lock).expect("open");
+        assert!(
+            matches!(probe.try_lock(), Err(std::fs::TryLockError::WouldBlock)),
+            "held"
+        );
+        // A process that dies closes its files, as this drop does: the claim is free again.
+        drop(held);
+        probe.try_lock().expect("free after its holder is gone");
+        drop(probe);
+        let again = claim(&dir).expect("claim again");
+        drop(again);
         let _ = std::fs::remove_dir_all(&out);
     }
 
