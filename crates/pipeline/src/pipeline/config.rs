@@ -225,6 +225,12 @@ pub struct ModelSpec {
     /// Pseudo-label predictor (SSIL).
     #[serde(default = "ackermann")]
     pub predictor: Predictor,
+    /// This model's training seed (default: `train.seed`, then the run's `seed`). The same
+    /// model listed again with other seeds measures how far one training run's scores spread:
+    /// the report then gives each model's mean and range over its seeds. The name gets
+    /// `-t<seed>`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
 }
 
 fn one() -> usize {
@@ -245,6 +251,7 @@ impl ModelSpec {
             supervision,
             k: 1,
             predictor: Predictor::Ackermann,
+            seed: None,
         }
     }
 
@@ -261,10 +268,14 @@ impl ModelSpec {
             Conditioning::Caca => "caca",
             Conditioning::CacaLiteral => "caca-literal",
         };
-        match (self.supervision, self.predictor) {
+        let name = match (self.supervision, self.predictor) {
             (Supervision::Sil, _) => format!("{b}-{c}-sil"),
             (Supervision::Ssil, Predictor::Ackermann) => format!("{b}-{c}-ssil-k{}", self.k),
             (Supervision::Ssil, Predictor::Pid) => format!("{b}-{c}-ssil-pid"),
+        };
+        match self.seed {
+            Some(seed) => format!("{name}-t{seed}"),
+            None => name,
         }
     }
 
@@ -741,6 +752,26 @@ mod tests {
         );
         assert_eq!(c.models.len(), 1, "arrays are replaced whole");
         assert_eq!(c.models[0].name(), "transfuser-self-attention-ssil-k2");
+    }
+
+    #[test]
+    fn a_training_seed_names_the_model_and_is_left_out_of_keys_when_unset() {
+        let f = write(
+            "[train]\nseed = 5\n[feature_learning]\nenabled = false\n[[models]]\nbackbone = \"pilotnet\"\nconditioning = \"caca\"\nsupervision = \"sil\"\n\
+             [[models]]\nbackbone = \"pilotnet\"\nconditioning = \"caca\"\nsupervision = \"sil\"\nseed = 2\n",
+        );
+        let c = PipelineConfig::load("smoke", Some(&f.0)).expect("load");
+        assert_eq!(c.train.seed, Some(5));
+        assert_eq!(c.models[0].name(), "pilotnet-caca-sil");
+        assert_eq!(c.models[1].name(), "pilotnet-caca-sil-t2");
+        // Unset, neither seed reaches a stage key: the stages of runs before they existed stay.
+        let smoke = PipelineConfig::preset("smoke").expect("smoke");
+        let train = serde_json::to_string(&smoke.train).expect("json");
+        let model = serde_json::to_string(&smoke.models[0]).expect("json");
+        assert!(
+            !train.contains("seed") && !model.contains("seed"),
+            "{train} {model}"
+        );
     }
 
     #[test]

@@ -343,7 +343,7 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Model
         learn::train(
             spec,
             &cfg.train,
-            cfg.train.seed.unwrap_or(cfg.seed),
+            spec.seed.or(cfg.train.seed).unwrap_or(cfg.seed),
             c.drives,
             None,
             ctx,

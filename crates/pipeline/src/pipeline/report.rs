@@ -139,8 +139,103 @@ fn pooled(report: &Report, predictor: &str, source: &str) -> Option<(f64, usize,
     (n > 0).then(|| (se / n as f64, n, (n_d > 0).then(|| se_d / n_d as f64), n_d))
 }
 
+/// The first model (not a retraining with its own `seed`) that `f` accepts.
 fn find(r: &Report, f: impl Fn(&ModelSpec) -> bool) -> Option<&ModelResult> {
-    r.models.iter().find(|m| f(&m.spec))
+    r.models.iter().find(|m| m.spec.seed.is_none() && f(&m.spec))
+}
+
+/// Each model that was also trained with other seeds, with all its runs (the first listed
+/// first).
+fn seed_groups(r: &Report) -> Vec<Vec<&ModelResult>> {
+    same_but_seed(r.models.iter().map(|m| &m.spec))
+        .into_iter()
+        .map(|g| g.into_iter().map(|i| &r.models[i]).collect())
+        .collect()
+}
+
+/// The positions of the specs that differ only in their `seed`, in groups of two or more, in
+/// order of first appearance.
+fn same_but_seed<'a>(specs: impl Iterator<Item = &'a ModelSpec>) -> Vec<Vec<usize>> {
+    let mut groups: Vec<(ModelSpec, Vec<usize>)> = Vec::new();
+    for (i, spec) in specs.enumerate() {
+        let base = ModelSpec { seed: None, ..*spec };
+        match groups.iter_mut().find(|(b, _)| *b == base) {
+            Some((_, g)) => g.push(i),
+            None => groups.push((base, vec![i])),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|(_, g)| g)
+        .filter(|g| g.len() > 1)
+        .collect()
+}
+
+/// Mean, min and max of some values (`None` when there are none).
+fn spread(values: &[f64]) -> Option<(f64, f64, f64)> {
+    if values.is_empty() {
+        return None;
+    }
+    #[allow(clippy::cast_precision_loss)] // a handful of seeds
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    let (lo, hi) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    Some((mean, lo, hi))
+}
+
+/// The closed-loop DS of every run of a group, on the test town and in the diagnostic.
+fn group_ds(g: &[&ModelResult]) -> (Vec<f64>, Vec<f64>) {
+    (
+        g.iter()
+            .filter_map(|m| m.closed_loop.as_ref().map(|c| c.driving_score_pct))
+            .collect(),
+        g.iter()
+            .filter_map(|m| m.closed_loop_training_town.as_ref().map(|c| c.driving_score_pct))
+            .collect(),
+    )
+}
+
+/// The table of models trained with several seeds: how far one training run's scores spread.
+fn training_seeds(o: &mut String, r: &Report) {
+    let groups = seed_groups(r);
+    if groups.is_empty() {
+        return;
+    }
+    let run_seed = r.config.train.seed.unwrap_or(r.config.seed);
+    let _ = writeln!(
+        o,
+        "\nTraining seeds: the same model on the same data, retrained from other seeds (`[[models]] seed`; the first \
+         is the run's training seed {run_seed}). DS % per seed, then mean [min–max].\n\n\
+         | model | seeds | DS town10 | mean | DS diagnostic | mean |\n|---|---|---|---|---|---|"
+    );
+    let fmt = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.1}"))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    let fmt_spread =
+        |v: &[f64]| spread(v).map_or("—".into(), |(m, lo, hi)| format!("{m:.1} [{lo:.1}–{hi:.1}]"));
+    for g in &groups {
+        let seeds: Vec<String> = g
+            .iter()
+            .map(|m| m.spec.seed.unwrap_or(run_seed).to_string())
+            .collect();
+        let (town, diag) = group_ds(g);
+        let _ = writeln!(
+            o,
+            "| `{}` | {} | {} | {} | {} | {} |",
+            g[0].spec.name(),
+            seeds.join(", "),
+            fmt(&town),
+            fmt_spread(&town),
+            fmt(&diag),
+            fmt_spread(&diag)
+        );
+    }
 }
 
 fn is_main_ssil(s: &ModelSpec) -> bool {
@@ -298,6 +393,7 @@ pub fn markdown(r: &Report) -> String {
                 e.route_completion_pct, e.driving_score_pct
             );
             closed_loop_details(&mut o, r, e);
+            training_seeds(&mut o, r);
         }
         None => {
             let _ = writeln!(o, "\nNo closed loop on recorded data: it needs the simulator.");
@@ -771,7 +867,11 @@ fn estimator_table(o: &mut String, r: &Report) {
 /// Plain statements comparing our results with the paper's claims.
 fn findings(r: &Report) -> Vec<String> {
     let mut out = Vec::new();
-    for m in r.models.iter().filter(|m| m.spec.supervision == Supervision::Sil) {
+    for m in r
+        .models
+        .iter()
+        .filter(|m| m.spec.supervision == Supervision::Sil && m.spec.seed.is_none())
+    {
         let Some(ss) = find(r, |sp| {
             sp.backbone == m.spec.backbone && sp.conditioning == m.spec.conditioning && is_main_ssil(sp)
         }) else {
@@ -817,6 +917,26 @@ fn findings(r: &Report) -> Vec<String> {
                     b.driving_score_pct
                 ));
             }
+        }
+        // Over training seeds, where both were retrained.
+        let groups = seed_groups(r);
+        let group_of = |x: &ModelResult| groups.iter().find(|g| std::ptr::eq(g[0], x)).map(|g| group_ds(g));
+        if let (Some((ss_town, ss_diag)), Some((sil_town, sil_diag))) = (group_of(ss), group_of(m)) {
+            let mean = |v: &[f64]| spread(v).map(|(m, _, _)| m);
+            let diff = |a: Option<f64>, b: Option<f64>| {
+                a.zip(b).map_or("n/a".into(), |(a, b)| format!("{:+.1}", a - b))
+            };
+            out.push(format!(
+                "{}: over training seeds ({} SSIL, {} SIL runs), mean DS SSIL − SIL {} points on the test town and {} \
+                 in the training-town diagnostic; a single run's diagnostic DS spans {} (SIL) and {} (SSIL).",
+                m.spec.network_name(),
+                ss_town.len(),
+                sil_town.len(),
+                diff(mean(&ss_town), mean(&sil_town)),
+                diff(mean(&ss_diag), mean(&sil_diag)),
+                spread(&sil_diag).map_or("n/a".into(), |(_, lo, hi)| format!("{lo:.1}–{hi:.1}")),
+                spread(&ss_diag).map_or("n/a".into(), |(_, lo, hi)| format!("{lo:.1}–{hi:.1}")),
+            ));
         }
     }
     for m in &r.models {
@@ -969,6 +1089,34 @@ pub fn write(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn retrainings_group_by_everything_but_their_seed() {
+        use super::super::config::{Backbone, Conditioning, Supervision};
+        let m = |b, sup, seed| ModelSpec {
+            seed,
+            ..ModelSpec::new(b, Conditioning::Caca, sup)
+        };
+        let specs = [
+            m(Backbone::Pilotnet, Supervision::Sil, None),
+            m(Backbone::Pilotnet, Supervision::Ssil, None),
+            m(Backbone::Transfuser, Supervision::Sil, None),
+            m(Backbone::Pilotnet, Supervision::Sil, Some(2)),
+            m(Backbone::Pilotnet, Supervision::Ssil, Some(2)),
+            m(Backbone::Pilotnet, Supervision::Sil, Some(3)),
+            ModelSpec {
+                k: 2,
+                ..m(Backbone::Pilotnet, Supervision::Ssil, Some(3))
+            },
+        ];
+        assert_eq!(same_but_seed(specs.iter()), vec![vec![0, 3, 5], vec![1, 4]]);
+        assert_eq!(specs[3].name(), "pilotnet-caca-sil-t2");
+        assert_eq!(
+            spread(&[51.5, 89.6, 50.8]).map(|(m, lo, hi)| ((m * 10.0).round(), lo, hi)),
+            Some((640.0, 50.8, 89.6))
+        );
+        assert_eq!(spread(&[]), None);
+    }
 
     #[test]
     fn pooled_mse_weights_each_drive_by_its_frames_and_keeps_first_seen_order() {
