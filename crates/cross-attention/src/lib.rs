@@ -42,8 +42,16 @@
 //! # What this crate does not do
 //! No backbone, no steering head of its own (the selection branches are heads), no training
 //! loop, no checkpoints and no IO: it builds modules from a `candle_nn::VarBuilder` whose
-//! `vb.pp(…)` scopes are the checkpoint names, and runs them. It knows no dataset types. The
-//! custom ops have CPU kernels only.
+//! `vb.pp(…)` scopes are the checkpoint names, and runs them. It knows no dataset types.
+//!
+//! # Other devices
+//! The custom ops have CPU kernels only. On any other device (CUDA, Metal) every op falls back
+//! to [`ops::fallback`]: the same maths composed from plain candle tensor ops (matmul,
+//! broadcast ops, exp, max/sum/mean, sqrt, ReLU), which candle differentiates itself — never
+//! candle_nn's softmax or layer norm, which would drop the gradients. A module built from a
+//! `VarBuilder` on a device runs there. The fallbacks are tested on the CPU by forcing them
+//! ([`ops::fallback::with_composite_ops`]): every op and every module gives the fused kernels'
+//! outputs and gradients. They have not been run or measured on a GPU here.
 
 mod attention;
 mod caca;

@@ -567,3 +567,318 @@ fn shapes_and_errors() {
             .is_err()
     );
 }
+
+// ---------------------------------------------------------------- composite fallbacks
+
+use cross_attention::ops::fallback::{composite_forced, use_fused, with_composite_ops};
+
+fn values(t: &Tensor) -> Vec<f64> {
+    t.flatten_all()
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+/// `f` of `inputs` (made variables) on the CPU kernels and forced onto the composite ops: the
+/// outputs agree to `tol_out`, and the gradients of a weighted sum of the output with respect
+/// to every input are present on both paths and agree to `tol_grad`.
+fn check_composite(
+    what: &str,
+    inputs: &[Tensor],
+    f: &dyn Fn(&[Tensor]) -> Tensor,
+    tol_out: f64,
+    tol_grad: f64,
+) {
+    let vars: Vec<Var> = inputs.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+    let args: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+    let fused = f(&args);
+    let composite = with_composite_ops(|| f(&args));
+    assert_eq!(fused.dims(), composite.dims(), "{what}: shapes");
+    assert_close(
+        &values(&fused),
+        &values(&composite),
+        tol_out,
+        &format!("{what}: output"),
+    );
+    let gf = weighted_sum(&fused, 77).backward().unwrap();
+    let gc = weighted_sum(&composite, 77).backward().unwrap();
+    for (i, v) in vars.iter().enumerate() {
+        let (Some(a), Some(b)) = (gf.get(v.as_tensor()), gc.get(v.as_tensor())) else {
+            panic!("{what}: input {i} lacks a gradient on one path");
+        };
+        assert_close(&values(a), &values(b), tol_grad, &format!("{what}: d input {i}"));
+    }
+}
+
+/// A transformer block's parameters in [`ops::transformer_block`]'s order, layer-norm scales
+/// around one.
+fn block_params(d: usize, d_ctx: usize, hidden: usize, cross: bool, dtype: DType, seed: u64) -> Vec<Tensor> {
+    let mut shapes: Vec<Vec<usize>> = vec![vec![d], vec![d]];
+    if cross {
+        shapes.extend([vec![d_ctx], vec![d_ctx]]);
+    }
+    let norm2 = shapes.len() + 8;
+    shapes.extend([
+        vec![d, d],
+        vec![d],
+        vec![d, d_ctx],
+        vec![d],
+        vec![d, d_ctx],
+        vec![d],
+        vec![d, d],
+        vec![d],
+        vec![d],
+        vec![d],
+        vec![hidden, d],
+        vec![hidden],
+        vec![d, hidden],
+        vec![d],
+    ]);
+    let scales = [0, if cross { 2 } else { 0 }, norm2];
+    shapes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let r = random(s, seed + i as u64, dtype);
+            if scales.contains(&i) {
+                r.affine(0.3, 1.0).unwrap()
+            } else {
+                r.affine(0.5, 0.0).unwrap()
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn composite_switch_is_scoped_nested_per_thread_and_restored_after_a_panic() {
+    assert!(!composite_forced() && use_fused(&Device::Cpu));
+    with_composite_ops(|| {
+        assert!(composite_forced() && !use_fused(&Device::Cpu));
+        with_composite_ops(|| assert!(composite_forced()));
+        assert!(composite_forced(), "the inner scope ended the outer one");
+        let other = std::thread::spawn(composite_forced).join().unwrap();
+        assert!(!other, "another thread saw the switch");
+    });
+    assert!(!composite_forced() && use_fused(&Device::Cpu));
+    let r = std::panic::catch_unwind(|| with_composite_ops::<()>(|| panic!("a panic inside the scope")));
+    assert!(r.is_err());
+    assert!(!composite_forced(), "the switch stayed on after a panic");
+}
+
+/// Every op consults the switch: f16 inputs, which the CPU kernels reject, go through when the
+/// composite path is forced (and give finite values of that dtype).
+#[test]
+fn every_op_takes_its_composite_path_when_forced() {
+    let h = |shape: &[usize], seed| random(shape, seed, DType::F16);
+    let (x, ctx, w, b) = (h(&[2, 3, 4], 1), h(&[2, 5, 4], 2), h(&[4, 4], 3), h(&[4], 4));
+    let (self_p, cross_p) = (
+        block_params(4, 4, 6, false, DType::F16, 10),
+        block_params(4, 4, 6, true, DType::F16, 40),
+    );
+    type Run<'a> = Box<dyn Fn() -> candle_core::Result<Tensor> + 'a>;
+    let runs: Vec<(&str, Run)> = vec![
+        ("softmax", Box::new(|| ops::softmax_last_dim(&x, 0.5))),
+        ("layer norm", Box::new(|| ops::layer_norm(&x, &b, &b, 1e-5))),
+        ("bias + relu", Box::new(|| ops::bias_act(&x, &b, true))),
+        ("bias", Box::new(|| ops::bias_act(&x, &b, false))),
+        (
+            "bias + relu backward",
+            Box::new(|| ops::bias_act_backward(&x, &x, true).map(|r| r.1)),
+        ),
+        (
+            "bias backward",
+            Box::new(|| ops::bias_act_backward(&x, &x, false).map(|r| r.1)),
+        ),
+        ("dense", Box::new(|| ops::dense(&x, &w, &b, true))),
+        (
+            "attention",
+            Box::new(|| ops::multi_head_attention(&x, &ctx, &ctx, 2).map(|r| r.0)),
+        ),
+        (
+            "self-attention block",
+            Box::new(|| {
+                let p: Vec<&Tensor> = self_p.iter().collect();
+                ops::transformer_block(&x, None, &p, 2, 1e-5).map(|r| r.0)
+            }),
+        ),
+        (
+            "cross-attention block",
+            Box::new(|| {
+                let p: Vec<&Tensor> = cross_p.iter().collect();
+                ops::transformer_block(&x, Some(&ctx), &p, 2, 1e-5).map(|r| r.0)
+            }),
+        ),
+    ];
+    for (name, run) in &runs {
+        let e = run().expect_err(name).to_string();
+        assert!(e.contains("f32"), "{name}: {e}");
+        let y = with_composite_ops(run).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(y.dtype(), DType::F16, "{name}");
+        assert!(values(&y).iter().all(|v| v.is_finite()), "{name}");
+    }
+}
+
+#[test]
+fn composite_softmax_matches_the_kernel() {
+    for scale in [0.7, -1.3] {
+        check_composite(
+            &format!("softmax × {scale}"),
+            &[random(&[3, 4, 5], 101, DType::F64)],
+            &|a| ops::softmax_last_dim(&a[0], scale).unwrap(),
+            1e-12,
+            1e-10,
+        );
+    }
+}
+
+#[test]
+fn composite_layer_norm_matches_the_kernel() {
+    // the tolerances of `layer_norm_matches_candle_composite_ops` (f32)
+    check_composite(
+        "layer norm",
+        &[
+            random(&[2, 3, 8], 111, DType::F32),
+            random(&[8], 112, DType::F32).affine(0.3, 1.0).unwrap(),
+            random(&[8], 113, DType::F32),
+        ],
+        &|a| ops::layer_norm(&a[0], &a[1], &a[2], 1e-5).unwrap(),
+        1e-5,
+        1e-4,
+    );
+    check_composite(
+        "layer norm (f64)",
+        &[
+            random(&[4, 6], 114, DType::F64),
+            random(&[6], 115, DType::F64),
+            random(&[6], 116, DType::F64),
+        ],
+        &|a| ops::layer_norm(&a[0], &a[1], &a[2], 1e-5).unwrap(),
+        1e-12,
+        1e-10,
+    );
+}
+
+#[test]
+fn composite_bias_act_and_its_backward_match_the_kernel() {
+    for relu in [false, true] {
+        check_composite(
+            &format!("bias act, relu {relu}"),
+            &[random(&[2, 6, 3], 121, DType::F64), random(&[3], 122, DType::F64)],
+            &|a| ops::bias_act(&a[0], &a[1], relu).unwrap(),
+            1e-12,
+            1e-10,
+        );
+        let (grad, res) = (random(&[7, 3], 123, DType::F64), random(&[7, 3], 124, DType::F64));
+        let (dx, db) = ops::bias_act_backward(&grad, &res, relu).unwrap();
+        let (cx, cb) = with_composite_ops(|| ops::bias_act_backward(&grad, &res, relu)).unwrap();
+        assert_eq!(
+            (dx.dims(), db.dims()),
+            (cx.dims(), cb.dims()),
+            "relu {relu}: shapes"
+        );
+        assert_close(&values(&dx), &values(&cx), 1e-12, &format!("relu {relu}: dx"));
+        assert_close(&values(&db), &values(&cb), 1e-12, &format!("relu {relu}: db"));
+    }
+}
+
+#[test]
+fn composite_dense_matches_the_kernel() {
+    for relu in [false, true] {
+        check_composite(
+            &format!("dense, relu {relu}"),
+            &[
+                random(&[2, 3, 4], 131, DType::F64),
+                random(&[5, 4], 132, DType::F64),
+                random(&[5], 133, DType::F64),
+            ],
+            &|a| ops::dense(&a[0], &a[1], &a[2], relu).unwrap(),
+            1e-12,
+            1e-10,
+        );
+    }
+}
+
+#[test]
+fn composite_attention_matches_the_kernel() {
+    let f = |heads| move |a: &[Tensor]| ops::multi_head_attention(&a[0], &a[1], &a[2], heads).unwrap().0;
+    check_composite(
+        "attention (f64)",
+        &[
+            random(&[2, 3, 4], 141, DType::F64),
+            random(&[2, 5, 4], 142, DType::F64),
+            random(&[2, 5, 4], 143, DType::F64),
+        ],
+        &f(2),
+        1e-12,
+        1e-10,
+    );
+    // the benchmark's sizes in f32, the tolerances of `attention_at_training_sizes_matches_candle`
+    check_composite(
+        "attention (f32, training sizes)",
+        &[
+            random(&[3, 64, 256], 144, DType::F32),
+            random(&[3, 40, 256], 145, DType::F32),
+            random(&[3, 40, 256], 146, DType::F32),
+        ],
+        &f(4),
+        1e-5,
+        1e-4,
+    );
+    // and the same attention weights
+    let (q, k) = (
+        random(&[2, 3, 4], 147, DType::F64),
+        random(&[2, 5, 4], 148, DType::F64),
+    );
+    let (_, wf) = ops::multi_head_attention(&q, &k, &k, 2).unwrap();
+    let (_, wc) = with_composite_ops(|| ops::multi_head_attention(&q, &k, &k, 2)).unwrap();
+    assert_eq!(wf.dims(), wc.dims());
+    assert_close(&values(&wf), &values(&wc), 1e-12, "attention weights");
+}
+
+/// The fused blocks against their forced composites in f64: the output, the attention weights
+/// and the gradients of the input, the context and every parameter (1e-10, as the blocks
+/// against their composite modules).
+#[test]
+fn composite_transformer_blocks_match_the_kernel() {
+    let (d, hidden, heads) = (8, 12, 2);
+    for cross in [false, true] {
+        let mut inputs = vec![random(&[2, 5, d], 151, DType::F64)];
+        if cross {
+            inputs.push(random(&[2, 3, d], 152, DType::F64));
+        }
+        let first = inputs.len();
+        inputs.extend(block_params(d, d, hidden, cross, DType::F64, 160));
+        let block = |a: &[Tensor]| {
+            let p: Vec<&Tensor> = a[first..].iter().collect();
+            ops::transformer_block(&a[0], cross.then(|| &a[1]), &p, heads, 1e-5).unwrap()
+        };
+        check_composite(
+            &format!("block, cross {cross}"),
+            &inputs,
+            &|a| block(a).0,
+            1e-10,
+            1e-10,
+        );
+        let (_, wf) = block(&inputs);
+        let (_, wc) = with_composite_ops(|| block(&inputs));
+        assert_close(
+            &values(&wf),
+            &values(&wc),
+            1e-10,
+            &format!("cross {cross}: attention weights"),
+        );
+    }
+    // the composite checks its inputs as the kernel does
+    let x = random(&[2, 5, 8], 153, DType::F64);
+    let p = block_params(8, 8, 12, false, DType::F64, 170);
+    let refs: Vec<&Tensor> = p.iter().collect();
+    assert!(with_composite_ops(|| ops::transformer_block(&x, None, &refs[..15], 2, 1e-5)).is_err());
+    assert!(with_composite_ops(|| ops::transformer_block(&x, None, &refs, 3, 1e-5)).is_err());
+}
+
+#[test]
+fn every_variable_of_every_module_gets_a_gradient_through_the_composite_ops() {
+    with_composite_ops(every_variable_of_every_module_gets_a_gradient);
+}

@@ -65,8 +65,8 @@ fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), String> {
     Ok(())
 }
 
-/// Writes `tensors` and `metadata` to `path` through a temporary file and a rename, so a
-/// reader never sees a half-written file.
+/// Writes `tensors` (on any device) and `metadata` to `path` through a temporary file and a
+/// rename, so a reader never sees a half-written file.
 ///
 /// # Errors
 /// On IO failure or a tensor that cannot be serialised.
@@ -75,9 +75,11 @@ pub fn write_safetensors(
     tensors: &BTreeMap<String, Tensor>,
     metadata: HashMap<String, String>,
 ) -> Result<()> {
+    // Copied to the host here, where a failure is an error (safetensors' writer would copy
+    // them itself, panicking on a failure).
     let contiguous = tensors
         .iter()
-        .map(|(k, t)| Ok((k.clone(), t.contiguous()?)))
+        .map(|(k, t)| Ok((k.clone(), t.to_device(&Device::Cpu)?.contiguous()?)))
         .collect::<Result<Vec<(String, Tensor)>>>()?;
     let mut bytes = safetensors::serialize(contiguous.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
         .map_err(|e| bad(path, e.to_string()))?;
@@ -97,11 +99,22 @@ pub fn write_safetensors(
 /// # Errors
 /// On IO failure or a malformed file.
 pub fn read_safetensors(path: &Path) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
+    read_safetensors_on(path, &Device::Cpu)
+}
+
+/// [`read_safetensors`] with the tensors created on `device`.
+///
+/// # Errors
+/// On IO failure, a malformed file or a tensor that cannot be created on `device`.
+pub fn read_safetensors_on(
+    path: &Path,
+    device: &Device,
+) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(path, e.to_string()))?;
     let metadata = meta.metadata().clone().unwrap_or_default();
     let tensors =
-        candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| bad(path, e.to_string()))?;
+        candle_core::safetensors::load_buffer(&bytes, device).map_err(|e| bad(path, e.to_string()))?;
     Ok((tensors, metadata))
 }
 

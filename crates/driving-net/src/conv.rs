@@ -29,11 +29,17 @@
 //!
 //! The op is one graph node: candle's backprop allocates and accumulates a gradient buffer per
 //! node, so fusing bias and ReLU into the convolution also saves two full passes per layer.
+//!
+//! Both ops have CPU kernels only. Off the CPU (or on it inside
+//! [`cross_attention::ops::fallback::with_composite_ops`]) they run [`conv2d_nhwc_composite`]
+//! and [`conv_relu_stack_composite`]: the same NHWC im2col + matmul from plain candle ops
+//! (padding, one `index_select`, matmul, broadcast add, ReLU), differentiated by candle. Tested
+//! against the kernels on the CPU; not measured on a GPU.
 
 use candle_core::{CpuStorage, CustomOp3, Device, Layout, Shape, Storage, Tensor, WithDType};
 use candle_nn::{Init, VarBuilder};
 use cross_attention::gemm::{Field, RowMajor, Threads, matmul_into};
-use cross_attention::ops::Real;
+use cross_attention::ops::{Real, fallback};
 use cross_attention::scratch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -625,9 +631,12 @@ impl Conv2d {
 
 /// The convolution op on its own: `x` `(batch, h, w, c_in)` (any strides), `weight`
 /// `(c_out, c_in, k, k)`, `bias` `(c_out,)` → `act(conv(x) + bias)` `(batch, oh, ow, c_out)`.
+/// Off the CPU, or inside [`cross_attention::ops::fallback::with_composite_ops`], runs
+/// [`conv2d_nhwc_composite`].
 ///
 /// # Errors
-/// On a wrong shape, a kernel that does not fit, or a dtype other than `f32`/`f64`.
+/// On a wrong shape, a kernel that does not fit, or (CPU kernel) a dtype other than
+/// `f32`/`f64`.
 pub fn conv2d_nhwc(
     x: &Tensor,
     weight: &Tensor,
@@ -635,11 +644,130 @@ pub fn conv2d_nhwc(
     geometry: ConvGeometry,
     relu: bool,
 ) -> Result<Tensor> {
+    if !fallback::use_fused(x.device()) {
+        return conv2d_nhwc_composite(x, weight, bias, geometry, relu);
+    }
     Ok(x.apply_op3(
         &weight.contiguous()?,
         &bias.contiguous()?,
         ConvOp { geometry, relu },
     )?)
+}
+
+/// The im2col gather indices of a convolution over a zero-padded `(hp, wp)` map flattened to
+/// `hp · wp` positions: for every output position `(oy, ox)` (row-major) the `k · k` input
+/// positions `(oy·s + ky, ox·s + kx)` in `(ky, kx)` order, as `u32`.
+fn im2col_indices(g: ConvGeometry, wp: usize, (oh, ow): (usize, usize)) -> Result<Vec<u32>> {
+    let k = g.kernel;
+    let mut ids = Vec::with_capacity(oh * ow * k * k);
+    for oy in 0..oh {
+        for ox in 0..ow {
+            for ky in 0..k {
+                for kx in 0..k {
+                    let at = (oy * g.stride + ky) * wp + ox * g.stride + kx;
+                    ids.push(u32::try_from(at).map_err(|_| {
+                        Error::Config(format!(
+                            "convolution: input position {at} does not fit a u32 index"
+                        ))
+                    })?);
+                }
+            }
+        }
+    }
+    Ok(ids)
+}
+
+/// The composite form of [`conv2d_nhwc`], built from plain candle ops that every candle
+/// backend implements (run on the CPU only, here): zero padding (`pad_with_zeros`), im2col as one `index_select` of the padded map
+/// flattened to `(batch, hp · wp, c_in)` (its backward is one `index_add`), one
+/// `(batch · oh · ow, k · k · c_in) × (k · k · c_in, c_out)` matmul with the weight permuted
+/// to `(ky, kx, c_in, c_out)`, the bias broadcast and the ReLU when `relu`. The same layout and
+/// maths as the fused op (NHWC in and out).
+///
+/// candle's own `conv2d` is not used: its backward in candle 0.11 takes the output padding of
+/// the height for the width too, and fails when `(h + 2p − k) % s ≠ (w + 2p − k) % s`.
+///
+/// # Errors
+/// On a wrong shape or a kernel that does not fit.
+pub fn conv2d_nhwc_composite(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    geometry: ConvGeometry,
+    relu: bool,
+) -> Result<Tensor> {
+    let g = geometry;
+    let shape_error = || Error::Shape {
+        what: "convolution input",
+        expected: format!(
+            "(batch, h, w, {}) with weight (c_out, c_in, {k}, {k}) and bias (c_out,)",
+            weight.dims().get(1).copied().unwrap_or(0),
+            k = g.kernel
+        ),
+        got: x.dims().to_vec(),
+    };
+    let (&[b, h, w, c], &[c_out, c_in, kh, kw]) = (x.dims(), weight.dims()) else {
+        return Err(shape_error());
+    };
+    if c != c_in || kh != g.kernel || kw != g.kernel || bias.dims() != [c_out] {
+        return Err(shape_error());
+    }
+    let (Some(oh), Some(ow)) = (g.out_size(h), g.out_size(w)) else {
+        return Err(Error::Config(format!(
+            "convolution: kernel {} does not fit a {h}×{w} input with padding {}",
+            g.kernel, g.padding
+        )));
+    };
+    let (hp, wp) = (h + 2 * g.padding, w + 2 * g.padding);
+    let padded = x
+        .pad_with_zeros(1, g.padding, g.padding)?
+        .pad_with_zeros(2, g.padding, g.padding)?
+        .reshape((b, hp * wp, c))?;
+    let ids = im2col_indices(g, wp, (oh, ow))?;
+    let n_ids = ids.len();
+    let ids = Tensor::from_vec(ids, n_ids, x.device())?;
+    let kk = g.kernel * g.kernel * c;
+    let cols = padded.index_select(&ids, 1)?.reshape((b * oh * ow, kk))?;
+    let wm = weight.permute((2, 3, 1, 0))?.reshape((kk, c_out))?;
+    let y = cols.matmul(&wm)?.broadcast_add(bias)?;
+    let y = if relu { y.relu()? } else { y };
+    Ok(y.reshape((b, oh, ow, c_out))?)
+}
+
+/// Each layer's `(geometry, c_in, c_out)`, or an error when the channels do not chain.
+fn stack_specs(layers: &[Conv2d]) -> Result<Vec<(ConvGeometry, usize, usize)>> {
+    let mut specs: Vec<(ConvGeometry, usize, usize)> = Vec::with_capacity(layers.len());
+    for (i, l) in layers.iter().enumerate() {
+        let (c_out, c_in, _, _) = l.weight.dims4()?;
+        if let Some(&(_, _, prev_out)) = specs.last()
+            && prev_out != c_in
+        {
+            return Err(Error::Config(format!(
+                "convolution stack: layer {i} takes {c_in} channels, layer {} gives {prev_out}",
+                i - 1
+            )));
+        }
+        specs.push((l.geometry, c_in, c_out));
+    }
+    Ok(specs)
+}
+
+/// The composite form of [`conv_relu_stack`]: the layers chained through
+/// [`conv2d_nhwc_composite`] with a ReLU after each (one graph node per op, candle's own
+/// backward).
+///
+/// # Errors
+/// On a wrong shape, a kernel that does not fit, mismatched channels or no layer.
+pub fn conv_relu_stack_composite(x: &Tensor, layers: &[Conv2d]) -> Result<Tensor> {
+    stack_specs(layers)?;
+    if layers.is_empty() {
+        return Err(Error::Config("convolution stack: no layer".into()));
+    }
+    let mut y = x.clone();
+    for l in layers {
+        y = conv2d_nhwc_composite(&y, &l.weight, &l.bias, l.geometry, true)?;
+    }
+    Ok(y)
 }
 
 /// A chain of convolutions, each followed by a ReLU, as one graph node: `x` `(batch, h, w, c)`
@@ -916,25 +1044,19 @@ impl candle_core::CustomOp2 for StackOp {
 
 /// `layers` applied in order to `x` `(batch, h, w, c_in)` (any strides), each followed by a
 /// ReLU, as one graph node (see the module docs); the result equals chaining
-/// [`Conv2d::forward`]`(…, true)`.
+/// [`Conv2d::forward`]`(…, true)`. Off the CPU, or inside
+/// [`cross_attention::ops::fallback::with_composite_ops`], runs [`conv_relu_stack_composite`].
 ///
 /// # Errors
-/// On a wrong shape, a kernel that does not fit, mismatched channels or a dtype other than
-/// `f32`/`f64`.
+/// On a wrong shape, a kernel that does not fit, mismatched channels or (CPU kernel) a dtype
+/// other than `f32`/`f64`.
 pub fn conv_relu_stack(x: &Tensor, layers: &[Conv2d]) -> Result<Tensor> {
+    if !fallback::use_fused(x.device()) {
+        return conv_relu_stack_composite(x, layers);
+    }
+    let specs = stack_specs(layers)?;
     let mut params = Vec::with_capacity(2 * layers.len());
-    let mut specs: Vec<(ConvGeometry, usize, usize)> = Vec::with_capacity(layers.len());
-    for (i, l) in layers.iter().enumerate() {
-        let (c_out, c_in, _, _) = l.weight.dims4()?;
-        if let Some(&(_, _, prev_out)) = specs.last()
-            && prev_out != c_in
-        {
-            return Err(Error::Config(format!(
-                "convolution stack: layer {i} takes {c_in} channels, layer {} gives {prev_out}",
-                i - 1
-            )));
-        }
-        specs.push((l.geometry, c_in, c_out));
+    for l in layers {
         params.push(l.weight.flatten_all()?);
         params.push(l.bias.flatten_all()?);
     }

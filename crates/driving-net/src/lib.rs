@@ -14,6 +14,9 @@
 //!   as [`Event`]s through a callback (the library never prints).
 //! * Speed: convolutions run through an im2col + gemm custom op with its own backward
 //!   ([`conv`]); layer norm, softmax and bias + ReLU are fused custom ops from `cross-attention`.
+//! * Devices: [`Model::new_on`], [`Model::load_on`], [`Trainer::new_on`] and
+//!   [`Trainer::resume_on`] put the network (and training) on a given `candle_core::Device`;
+//!   the plain constructors keep the CPU.
 //!
 //! Images are `(batch, channels, height, width)` f32, normalised by the caller; instructions are
 //! plain indices in `dataset::Instruction::index` order (follow 0, left 1, right 2, straight 3),
@@ -23,8 +26,20 @@
 //! It knows no LiDAR, no dataset files and no image formats: samples come through the
 //! [`SampleSource`] trait as ready-made pixels and labels, and the only file format is
 //! safetensors. It has no pretrained weights (the TransFuser streams are trained from scratch,
-//! without batch norm). Its custom ops have CPU kernels only; the `cuda` feature forwards to
-//! candle's but these ops would report "no CUDA implementation".
+//! without batch norm).
+//!
+//! # Other devices
+//! The custom ops (the convolution and its fused stack, the `cross-attention` ops, the AdamW
+//! update) have CPU kernels only. On any other device each falls back to a composite of plain
+//! candle tensor ops computing the same thing — [`conv::conv2d_nhwc_composite`] (padding, one
+//! `index_select` as im2col, one matmul), [`conv::conv_relu_stack_composite`], the
+//! [`fallback`] functions of `cross-attention` (softmax as `exp(z − max) / Σ`, layer norm from
+//! mean and variance, never candle_nn's gradient-dropping ones), and AdamW in tensor ops with its
+//! moments on the device — whose backward is candle's own and which candle's CUDA backend (the
+//! `cuda` feature forwards to it) and Metal backend implement. The fallbacks are tested on the
+//! CPU by forcing them ([`fallback::with_composite_ops`]): every op, and a PilotNet and a Latent
+//! TransFuser with CACA, give the fused path's outputs and gradients. They have not been run or
+//! measured on a GPU here: their speed and memory there are unknown.
 
 pub mod checkpoint;
 pub mod conv;
@@ -47,9 +62,10 @@ pub use net::{BackboneConfig, ConditioningConfig, DrivingNet, NetConfig, Readout
 pub use optim::{AdamW, AdamWConfig};
 pub use params::ParamStore;
 pub use pilotnet::{ConvSpec, PilotNet, PilotNetConfig};
-pub use sample::{Batch, InMemorySamples, Labels, SampleSource, load_batch};
+pub use sample::{Batch, InMemorySamples, Labels, SampleSource, load_batch, load_batch_on};
 pub use schedule::LrSchedule;
 pub use train::{EpochStats, Event, StepStats, TrainConfig, TrainReport, Trainer, evaluate_mse};
 pub use transfuser::{LatentTransFuser, TransFuserConfig};
 
 pub use cross_attention::KeyValueForm;
+pub use cross_attention::ops::fallback;

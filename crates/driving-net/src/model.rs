@@ -1,4 +1,5 @@
-//! A network together with its parameters: construction from a seed, inference, save and load.
+//! A network together with its parameters: construction from a seed, inference, save and load,
+//! on the CPU or on a given candle device.
 
 use std::path::Path;
 
@@ -17,15 +18,31 @@ pub struct Model {
 }
 
 impl Model {
-    /// Builds the network with every variable initialised from `seed` (the same seed gives the
-    /// same weights).
+    /// Builds the network on the CPU with every variable initialised from `seed` (the same seed
+    /// gives the same weights).
     ///
     /// # Errors
     /// When the configuration is inconsistent.
     pub fn new(config: &NetConfig, seed: u64) -> Result<Self> {
-        let params = ParamStore::new(seed);
+        Self::new_on(config, seed, &Device::Cpu)
+    }
+
+    /// [`Self::new`] with the variables on `device` (the same seed gives the same weights on
+    /// every device). Off the CPU the custom ops run their composite fallbacks
+    /// ([`crate::fallback`]).
+    ///
+    /// # Errors
+    /// When the configuration is inconsistent or a tensor cannot be created on `device`.
+    pub fn new_on(config: &NetConfig, seed: u64, device: &Device) -> Result<Self> {
+        let params = ParamStore::new_on(seed, device);
         let net = DrivingNet::new(config, params.var_builder())?;
         Ok(Self { net, params })
+    }
+
+    /// The device the variables live on (and the network runs on).
+    #[must_use]
+    pub fn device(&self) -> &Device {
+        self.params.device()
     }
 
     /// The network.
@@ -54,13 +71,14 @@ impl Model {
         self.params.n_parameters()
     }
 
-    /// Steering for a batch: `images` `(batch, channels, height, width)` f32, one instruction
-    /// index per image → one value per image.
+    /// Steering for a batch: `images` `(batch, channels, height, width)` f32 (on any device:
+    /// they are copied to the model's), one instruction index per image → one value per image.
     ///
     /// # Errors
     /// On shapes that do not match the network or an instruction out of range.
     pub fn predict(&self, images: &Tensor, instructions: &[usize]) -> Result<Vec<f32>> {
-        let y = self.net.forward(images, instructions)?;
+        let images = images.to_device(self.device())?;
+        let y = self.net.forward(&images, instructions)?;
         Ok(y.flatten_all()?.to_vec1::<f32>()?)
     }
 
@@ -82,7 +100,7 @@ impl Model {
         let t = Tensor::from_slice(
             images,
             (b, shape.channels, shape.height, shape.width),
-            &Device::Cpu,
+            self.device(),
         )?;
         self.predict(&t, instructions)
     }
@@ -99,13 +117,23 @@ impl Model {
         )
     }
 
-    /// Rebuilds a model from a file written by [`Self::save`] (the configuration comes from the
-    /// file's metadata).
+    /// Rebuilds a model on the CPU from a file written by [`Self::save`] (the configuration
+    /// comes from the file's metadata).
     ///
     /// # Errors
     /// On IO failure, a malformed file or weights that do not match the configuration.
     pub fn load(path: &Path) -> Result<Self> {
-        let (tensors, metadata) = checkpoint::read_safetensors(path)?;
+        Self::load_on(path, &Device::Cpu)
+    }
+
+    /// [`Self::load`] with the variables on `device` (a file written from any device loads
+    /// onto any other).
+    ///
+    /// # Errors
+    /// On IO failure, a malformed file, weights that do not match the configuration or a
+    /// tensor that cannot be created on `device`.
+    pub fn load_on(path: &Path, device: &Device) -> Result<Self> {
+        let (tensors, metadata) = checkpoint::read_safetensors_on(path, device)?;
         if metadata.get(checkpoint::KIND_KEY).map(String::as_str) != Some(MODEL_KIND) {
             return Err(Error::Checkpoint {
                 path: path.to_path_buf(),
@@ -113,7 +141,7 @@ impl Model {
             });
         }
         let config = checkpoint::net_config_of(path, &metadata)?;
-        let model = Self::new(&config, 0)?;
+        let model = Self::new_on(&config, 0, device)?;
         model.params.assign(&tensors).map_err(|e| Error::Checkpoint {
             path: path.to_path_buf(),
             reason: e.to_string(),

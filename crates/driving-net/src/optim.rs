@@ -1,10 +1,16 @@
 //! AdamW with exportable state, updating each variable in place in one pass.
+//!
+//! On the CPU the update is one in-place custom op per variable over host buffers. Off the CPU
+//! (or inside [`cross_attention::ops::fallback::with_composite_ops`]) it is composed from
+//! tensor ops on the variable's device, with the moments kept there as tensors; the moments
+//! move between the two forms on the first step that needs the other one.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Mutex;
 
 use candle_core::backprop::GradStore;
-use candle_core::{CpuStorage, Device, InplaceOp2, Layout, Tensor, Var};
+use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Tensor, Var};
+use cross_attention::ops::fallback;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -38,23 +44,82 @@ impl Default for AdamWConfig {
     }
 }
 
-/// AdamW over named variables. The moments live in plain buffers (exported by
-/// [`Self::state_tensors`] for checkpoints); one step updates parameter and moments in a single
-/// in-place pass per variable (candle_nn's AdamW runs about ten tensor ops per variable and
-/// keeps its state private).
+/// AdamW over named variables. On the CPU the moments live in plain buffers (exported by
+/// [`Self::state_tensors`] for checkpoints) and one step updates parameter and moments in a
+/// single in-place pass per variable (candle_nn's AdamW runs about ten tensor ops per variable
+/// and keeps its state private). On another device the update is the same arithmetic in tensor
+/// ops, the moments tensors on that device.
 #[derive(Debug)]
 pub struct AdamW {
     vars: Vec<(String, Var)>,
-    m: Vec<Vec<f32>>,
-    v: Vec<Vec<f32>>,
+    moments: Vec<Moments>,
     step: u64,
     config: AdamWConfig,
 }
 
-const CHUNK: usize = 4096;
+/// The first and second moments of one variable.
+#[derive(Debug)]
+enum Moments {
+    /// `f32` host buffers, updated in place by the CPU kernel.
+    Host { m: Vec<f32>, v: Vec<f32> },
+    /// Tensors on the variable's device (and of its dtype), replaced by every composite update.
+    OnDevice { m: Tensor, v: Tensor },
+}
 
-struct Update<'a> {
-    moments: Mutex<(&'a mut [f32], &'a mut [f32])>,
+impl Moments {
+    /// Zero moments for `var`.
+    fn zeros(var: &Var) -> Self {
+        Self::Host {
+            m: vec![0.0; var.elem_count()],
+            v: vec![0.0; var.elem_count()],
+        }
+    }
+
+    /// The host buffers, moved back from the device when the moments live there.
+    fn host(&mut self) -> Result<(&mut [f32], &mut [f32])> {
+        if let Self::OnDevice { m, v } = self {
+            let back =
+                |t: &Tensor| -> Result<Vec<f32>> { Ok(t.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?) };
+            *self = Self::Host {
+                m: back(m)?,
+                v: back(v)?,
+            };
+        }
+        match self {
+            Self::Host { m, v } => Ok((m.as_mut_slice(), v.as_mut_slice())),
+            Self::OnDevice { .. } => Err(Error::Config("optimizer moments did not move to the host".into())),
+        }
+    }
+
+    /// The moments as tensors on `var`'s device, uploaded when they live in host buffers.
+    fn device(&self, var: &Var) -> Result<(Tensor, Tensor)> {
+        match self {
+            Self::OnDevice { m, v } => Ok((m.clone(), v.clone())),
+            Self::Host { m, v } => {
+                let up = |buf: &[f32]| -> Result<Tensor> {
+                    Ok(Tensor::from_slice(buf, var.shape(), var.device())?.to_dtype(var.dtype())?)
+                };
+                Ok((up(m)?, up(v)?))
+            }
+        }
+    }
+
+    /// The moments as `f32` tensors (host buffers are copied to CPU tensors; device tensors are
+    /// immutable and shared).
+    fn tensors(&self, var: &Var) -> Result<(Tensor, Tensor)> {
+        match self {
+            Self::Host { m, v } => Ok((
+                Tensor::from_slice(m, var.shape(), &Device::Cpu)?,
+                Tensor::from_slice(v, var.shape(), &Device::Cpu)?,
+            )),
+            Self::OnDevice { m, v } => Ok((m.to_dtype(DType::F32)?, v.to_dtype(DType::F32)?)),
+        }
+    }
+}
+
+/// The scalars of one AdamW step, as the CPU kernel uses them (`f32`).
+#[derive(Debug, Clone, Copy)]
+struct StepScalars {
     lr: f32,
     beta1: f32,
     beta2: f32,
@@ -62,6 +127,33 @@ struct Update<'a> {
     decay: f32,
     bc1: f32,
     bc2: f32,
+}
+
+/// The composite update of one variable with tensor ops on its device: returns the new
+/// moments after setting the variable (the same arithmetic as the CPU kernel).
+fn composite_update(
+    var: &Var,
+    g: &Tensor,
+    (m, v): (Tensor, Tensor),
+    s: StepScalars,
+) -> Result<(Tensor, Tensor)> {
+    let f = f64::from;
+    let g = g.detach().to_dtype(var.dtype())?;
+    let m = (m.affine(f(s.beta1), 0.0)? + g.affine(f(1.0 - s.beta1), 0.0)?)?;
+    let v = (v.affine(f(s.beta2), 0.0)? + g.sqr()?.affine(f(1.0 - s.beta2), 0.0)?)?;
+    let m_hat = m.affine(f(s.bc1), 0.0)?;
+    let denom = v.affine(f(s.bc2), 0.0)?.sqrt()?.affine(1.0, f(s.eps))?;
+    let step = (m_hat.affine(f(s.lr), 0.0)? / denom)?;
+    let theta = (var.as_tensor().detach().affine(f(s.decay), 0.0)? - step)?;
+    var.set(&theta)?;
+    Ok((m, v))
+}
+
+const CHUNK: usize = 4096;
+
+struct Update<'a> {
+    moments: Mutex<(&'a mut [f32], &'a mut [f32])>,
+    s: StepScalars,
 }
 
 impl InplaceOp2 for Update<'_> {
@@ -98,13 +190,14 @@ impl InplaceOp2 for Update<'_> {
             .zip(m.par_chunks_mut(CHUNK))
             .zip(v.par_chunks_mut(CHUNK))
             .for_each(|(((t, g), m), v)| {
+                let s = self.s;
                 for (((t, &g), m), v) in t.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                    *t *= self.decay;
-                    *m = self.beta1 * *m + (1.0 - self.beta1) * g;
-                    *v = self.beta2 * *v + (1.0 - self.beta2) * g * g;
-                    let m_hat = *m * self.bc1;
-                    let v_hat = *v * self.bc2;
-                    *t -= self.lr * m_hat / (v_hat.sqrt() + self.eps);
+                    *t *= s.decay;
+                    *m = s.beta1 * *m + (1.0 - s.beta1) * g;
+                    *v = s.beta2 * *v + (1.0 - s.beta2) * g * g;
+                    let m_hat = *m * s.bc1;
+                    let v_hat = *v * s.bc2;
+                    *t -= s.lr * m_hat / (v_hat.sqrt() + s.eps);
                 }
             });
         Ok(())
@@ -112,15 +205,13 @@ impl InplaceOp2 for Update<'_> {
 }
 
 impl AdamW {
-    /// An optimizer over `vars` (f32) with zero moments.
+    /// An optimizer over `vars` (f32 on the CPU; any float dtype elsewhere) with zero moments.
     #[must_use]
     pub fn new(vars: Vec<(String, Var)>, config: AdamWConfig) -> Self {
-        let m = vars.iter().map(|(_, v)| vec![0.0; v.elem_count()]).collect();
-        let v = vars.iter().map(|(_, v)| vec![0.0; v.elem_count()]).collect();
+        let moments = vars.iter().map(|(_, v)| Moments::zeros(v)).collect();
         Self {
             vars,
-            m,
-            v,
+            moments,
             step: 0,
             config,
         }
@@ -138,30 +229,39 @@ impl AdamW {
         self.step
     }
 
-    /// One update with learning rate `lr`; variables without a gradient are left alone.
+    /// One update with learning rate `lr`; variables without a gradient are left alone. A
+    /// variable on the CPU is updated by the in-place kernel, one elsewhere (or any inside
+    /// [`cross_attention::ops::fallback::with_composite_ops`]) by the composite tensor ops.
     ///
     /// # Errors
-    /// On a non-f32 variable or gradient.
+    /// On a non-f32 variable or gradient on the CPU, or a failing tensor op.
     pub fn step(&mut self, grads: &GradStore, lr: f64) -> Result<()> {
         self.step += 1;
         let c = self.config;
         let t = i32::try_from(self.step).unwrap_or(i32::MAX);
-        let bc1 = (1.0 / (1.0 - c.beta1.powi(t))) as f32;
-        let bc2 = (1.0 / (1.0 - c.beta2.powi(t))) as f32;
-        for (((_, var), m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+        let s = StepScalars {
+            lr: lr as f32,
+            beta1: c.beta1 as f32,
+            beta2: c.beta2 as f32,
+            eps: c.eps as f32,
+            decay: (1.0 - lr * c.weight_decay) as f32,
+            bc1: (1.0 / (1.0 - c.beta1.powi(t))) as f32,
+            bc2: (1.0 / (1.0 - c.beta2.powi(t))) as f32,
+        };
+        for ((_, var), moments) in self.vars.iter().zip(&mut self.moments) {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
+            if !fallback::use_fused(var.device()) {
+                let (m, v) = composite_update(var, g, moments.device(var)?, s)?;
+                *moments = Moments::OnDevice { m, v };
+                continue;
+            }
             let g = g.contiguous()?;
+            let (m, v) = moments.host()?;
             let update = Update {
-                moments: Mutex::new((m.as_mut_slice(), v.as_mut_slice())),
-                lr: lr as f32,
-                beta1: c.beta1 as f32,
-                beta2: c.beta2 as f32,
-                eps: c.eps as f32,
-                decay: (1.0 - lr * c.weight_decay) as f32,
-                bc1,
-                bc2,
+                moments: Mutex::new((m, v)),
+                s,
             };
             var.as_tensor().inplace_op2(&g, &update)?;
         }
@@ -174,26 +274,22 @@ impl AdamW {
     /// On a tensor construction failure.
     pub fn state_tensors(&self) -> Result<BTreeMap<String, Tensor>> {
         let mut out = BTreeMap::new();
-        for (((name, var), m), v) in self.vars.iter().zip(&self.m).zip(&self.v) {
-            out.insert(
-                format!("adam_m.{name}"),
-                Tensor::from_slice(m, var.shape(), &Device::Cpu)?,
-            );
-            out.insert(
-                format!("adam_v.{name}"),
-                Tensor::from_slice(v, var.shape(), &Device::Cpu)?,
-            );
+        for ((name, var), moments) in self.vars.iter().zip(&self.moments) {
+            let (m, v) = moments.tensors(var)?;
+            out.insert(format!("adam_m.{name}"), m);
+            out.insert(format!("adam_v.{name}"), v);
         }
         Ok(out)
     }
 
-    /// Restores moments written by [`Self::state_tensors`] and the step count.
+    /// Restores moments written by [`Self::state_tensors`] (on any device) and the step count:
+    /// into host buffers for a variable on the CPU, onto the variable's device otherwise.
     ///
     /// # Errors
     /// [`Error::Config`] when a moment is missing or mis-sized.
     pub fn load_state(&mut self, tensors: &HashMap<String, Tensor>, step: u64) -> Result<()> {
-        for (((name, var), m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
-            for (prefix, buf) in [("adam_m", &mut *m), ("adam_v", &mut *v)] {
+        for ((name, var), moments) in self.vars.iter().zip(&mut self.moments) {
+            let get = |prefix: &str| -> Result<&Tensor> {
                 let key = format!("{prefix}.{name}");
                 let t = tensors
                     .get(&key)
@@ -201,8 +297,28 @@ impl AdamW {
                 if t.elem_count() != var.elem_count() {
                     return Err(Error::Config(format!("optimizer state {key}: wrong size")));
                 }
-                *buf = t.flatten_all()?.to_vec1::<f32>()?;
-            }
+                Ok(t)
+            };
+            let (m, v) = (get("adam_m")?, get("adam_v")?);
+            *moments = if var.device().is_cpu() {
+                let host = |t: &Tensor| -> Result<Vec<f32>> {
+                    Ok(t.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?)
+                };
+                Moments::Host {
+                    m: host(m)?,
+                    v: host(v)?,
+                }
+            } else {
+                let onto = |t: &Tensor| -> Result<Tensor> {
+                    Ok(t.to_dtype(var.dtype())?
+                        .to_device(var.device())?
+                        .reshape(var.shape())?)
+                };
+                Moments::OnDevice {
+                    m: onto(m)?,
+                    v: onto(v)?,
+                }
+            };
         }
         self.step = step;
         Ok(())

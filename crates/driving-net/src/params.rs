@@ -17,10 +17,13 @@ use crate::{Error, Result};
 /// Unlike `candle_nn::VarMap` (initialised from an unseeded thread RNG, stored in a hash map),
 /// every variable is initialised from a ChaCha8 stream seeded by `(seed, name)`, so the same seed
 /// builds the same network whatever the construction order, and iteration is in name order.
+/// The values are drawn on the host and the variables created on the store's device (the CPU
+/// unless built with [`Self::new_on`]), so a seed gives the same weights on every device.
 #[derive(Debug, Clone)]
 pub struct ParamStore {
     vars: Arc<Mutex<BTreeMap<String, Var>>>,
     seed: u64,
+    device: Device,
 }
 
 /// FNV-1a: a stable hash of a variable name (stable across Rust versions, unlike `DefaultHasher`).
@@ -76,23 +79,36 @@ fn init_values(shape: &Shape, init: Init, seed: u64, name: &str) -> Vec<f32> {
 }
 
 impl ParamStore {
-    /// An empty store whose variables will be initialised from `seed`.
+    /// An empty store on the CPU whose variables will be initialised from `seed`.
     #[must_use]
     pub fn new(seed: u64) -> Self {
+        Self::new_on(seed, &Device::Cpu)
+    }
+
+    /// An empty store whose variables will be initialised from `seed` and live on `device`.
+    #[must_use]
+    pub fn new_on(seed: u64, device: &Device) -> Self {
         Self {
             vars: Arc::new(Mutex::new(BTreeMap::new())),
             seed,
+            device: device.clone(),
         }
+    }
+
+    /// The device the variables live on.
+    #[must_use]
+    pub fn device(&self) -> &Device {
+        &self.device
     }
 
     fn lock(&self) -> Result<MutexGuard<'_, BTreeMap<String, Var>>> {
         self.vars.lock().map_err(|_| Error::Poisoned)
     }
 
-    /// A `VarBuilder` (f32, CPU) that creates variables in this store.
+    /// A `VarBuilder` (f32, on the store's device) that creates variables in this store.
     #[must_use]
     pub fn var_builder(&self) -> VarBuilder<'static> {
-        VarBuilder::from_backend(Box::new(self.clone()), DType::F32, Device::Cpu)
+        VarBuilder::from_backend(Box::new(self.clone()), DType::F32, self.device.clone())
     }
 
     /// All variables, in name order.
@@ -124,7 +140,8 @@ impl ParamStore {
     }
 
     /// Overwrites every variable with the tensor of the same name (shapes must match; every
-    /// variable must be present; extra tensors are an error too).
+    /// variable must be present; extra tensors are an error too). The tensors may live on any
+    /// device: they are converted to each variable's dtype and copied onto its device.
     ///
     /// # Errors
     /// [`Error::Config`] naming the first missing, extra or mis-shaped tensor.
@@ -144,7 +161,7 @@ impl ParamStore {
                     var.dims()
                 )));
             }
-            var.set(&t.to_dtype(var.dtype())?)?;
+            var.set(&t.to_dtype(var.dtype())?.to_device(var.device())?)?;
         }
         Ok(())
     }

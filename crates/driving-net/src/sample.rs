@@ -121,11 +121,19 @@ pub struct Batch {
     pub weights: Vec<f32>,
 }
 
-/// Reads the samples `indices` of `source` (in parallel) into a [`Batch`].
+/// Reads the samples `indices` of `source` (in parallel) into a [`Batch`] on the CPU.
 ///
 /// # Errors
 /// When a sample cannot be read.
 pub fn load_batch(source: &dyn SampleSource, indices: &[usize]) -> Result<Batch> {
+    load_batch_on(source, indices, &Device::Cpu)
+}
+
+/// [`load_batch`] with the batch's tensors on `device` (read on the host, then copied once).
+///
+/// # Errors
+/// When a sample cannot be read or a tensor cannot be created on `device`.
+pub fn load_batch_on(source: &dyn SampleSource, indices: &[usize], device: &Device) -> Result<Batch> {
     let shape = source.image_shape();
     let n = shape.len();
     let b = indices.len();
@@ -142,15 +150,11 @@ pub fn load_batch(source: &dyn SampleSource, indices: &[usize]) -> Result<Batch>
             .map(|(img, &i)| source.read(i, img))
             .collect::<Result<_>>()?
     };
-    let images = Tensor::from_vec(
-        pixels,
-        (b, shape.channels, shape.height, shape.width),
-        &Device::Cpu,
-    )?;
+    let images = Tensor::from_vec(pixels, (b, shape.channels, shape.height, shape.width), device)?;
     let targets = Tensor::from_vec(
         labels.iter().map(|l| l.target).collect::<Vec<_>>(),
         (b, 1),
-        &Device::Cpu,
+        device,
     )?;
     Ok(Batch {
         images,

@@ -11,6 +11,9 @@
 //!   configurations and the loop state (epoch, step, shuffling RNG position, history).
 //! * `model.safetensors` — the latest weights alone ([`Model::load`], Python `safetensors`).
 //! * `best.safetensors` — the weights of the epoch with the lowest validation MSE.
+//!
+//! Training runs on the model's device ([`Model::device`]): batches are copied there, and off
+//! the CPU every custom op and the AdamW update run their composite fallbacks.
 
 use std::collections::{BTreeMap, HashMap};
 use std::ops::ControlFlow;
@@ -25,7 +28,7 @@ use crate::checkpoint::{self, KIND_KEY, NET_CONFIG_KEY};
 use crate::model::Model;
 use crate::net::NetConfig;
 use crate::optim::{AdamW, AdamWConfig};
-use crate::sample::{SampleSource, load_batch};
+use crate::sample::{SampleSource, load_batch_on};
 use crate::schedule::LrSchedule;
 use crate::{Error, Result};
 
@@ -216,13 +219,13 @@ fn permutation(rng: &mut ChaCha8Rng, n: usize) -> Vec<usize> {
 fn weighted_mse(pred: &Tensor, targets: &Tensor, weights: &[f32]) -> Result<Tensor> {
     let b = weights.len();
     let total: f64 = weights.iter().map(|&w| f64::from(w)).sum();
-    let w = Tensor::from_slice(weights, (b, 1), &Device::Cpu)?;
+    let w = Tensor::from_slice(weights, (b, 1), pred.device())?;
     let sq = (pred - targets)?.sqr()?;
     let scale = if total > 0.0 { 1.0 / total } else { 0.0 };
     Ok(((sq * w)?.sum_all()? * scale)?)
 }
 
-/// The unweighted mean squared error of `model` on `source`.
+/// The unweighted mean squared error of `model` on `source` (batches on the model's device).
 ///
 /// # Errors
 /// When a sample cannot be read or the network fails.
@@ -234,7 +237,7 @@ pub fn evaluate_mse(model: &Model, source: &dyn SampleSource, batch_size: usize)
     let mut sum = 0.0;
     let indices: Vec<usize> = (0..n).collect();
     for chunk in indices.chunks(batch_size.max(1)) {
-        let batch = load_batch(source, chunk)?;
+        let batch = load_batch_on(source, chunk, model.device())?;
         let pred = model.net().forward(&batch.images, &batch.instructions)?;
         let se = (pred.detach() - &batch.targets)?.sqr()?.sum_all()?;
         sum += f64::from(se.to_scalar::<f32>()?);
@@ -243,16 +246,26 @@ pub fn evaluate_mse(model: &Model, source: &dyn SampleSource, batch_size: usize)
 }
 
 impl Trainer {
-    /// A fresh trainer: the network is built with weights seeded by `config.seed`.
+    /// A fresh trainer on the CPU: the network is built with weights seeded by `config.seed`.
     ///
     /// # Errors
     /// When the network configuration is inconsistent or the batch size is 0.
     pub fn new(net: &NetConfig, config: TrainConfig) -> Result<Self> {
-        let model = Model::new(net, config.seed)?;
+        Self::new_on(net, config, &Device::Cpu)
+    }
+
+    /// [`Self::new`] with the network on `device` (and training there).
+    ///
+    /// # Errors
+    /// When the network configuration is inconsistent, the batch size is 0 or a tensor cannot
+    /// be created on `device`.
+    pub fn new_on(net: &NetConfig, config: TrainConfig, device: &Device) -> Result<Self> {
+        let model = Model::new_on(net, config.seed, device)?;
         Self::from_model(model, config)
     }
 
-    /// A fresh trainer around an existing model (e.g. loaded weights to fine-tune).
+    /// A fresh trainer around an existing model (e.g. loaded weights to fine-tune), training
+    /// on the model's device.
     ///
     /// # Errors
     /// When the batch size is 0 or no variable matches `config.trainable`.
@@ -297,17 +310,27 @@ impl Trainer {
         self
     }
 
-    /// Continues from `dir/last.safetensors`, with checkpoints going on into `dir`.
+    /// Continues from `dir/last.safetensors` on the CPU, with checkpoints going on into `dir`.
     ///
     /// # Errors
     /// On IO failure or a file that is not a training checkpoint.
     pub fn resume(dir: &Path) -> Result<Self> {
+        Self::resume_on(dir, &Device::Cpu)
+    }
+
+    /// [`Self::resume`] with the network and the optimizer state on `device` (a checkpoint
+    /// written on any device resumes on any other).
+    ///
+    /// # Errors
+    /// On IO failure, a file that is not a training checkpoint or a tensor that cannot be
+    /// created on `device`.
+    pub fn resume_on(dir: &Path, device: &Device) -> Result<Self> {
         let path = dir.join("last.safetensors");
         let bad = |reason: String| Error::Checkpoint {
             path: path.clone(),
             reason,
         };
-        let (tensors, meta) = checkpoint::read_safetensors(&path)?;
+        let (tensors, meta) = checkpoint::read_safetensors_on(&path, device)?;
         if meta.get(KIND_KEY).map(String::as_str) != Some(STATE_KIND) {
             return Err(bad("not a driving-net training checkpoint".into()));
         }
@@ -320,7 +343,7 @@ impl Trainer {
             .map_err(|e| bad(format!("{TRAIN_CONFIG_KEY}: {e}")))?;
         let state: LoopState = serde_json::from_str(parse(LOOP_STATE_KEY)?)
             .map_err(|e| bad(format!("{LOOP_STATE_KEY}: {e}")))?;
-        let model = Model::new(&net, config.seed)?;
+        let model = Model::new_on(&net, config.seed, device)?;
         let params: HashMap<String, Tensor> = tensors
             .iter()
             .filter_map(|(k, t)| k.strip_prefix("param.").map(|n| (n.to_string(), t.clone())))
@@ -437,7 +460,7 @@ impl Trainer {
             while self.state.step_in_epoch < steps_per_epoch {
                 let s = self.state.step_in_epoch;
                 let idx = &order[s * self.config.batch_size..((s + 1) * self.config.batch_size).min(n)];
-                let batch = load_batch(train, idx)?;
+                let batch = load_batch_on(train, idx, self.model.device())?;
                 lr = base_lr
                     * self
                         .config

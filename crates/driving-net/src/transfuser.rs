@@ -2,7 +2,7 @@
 //! CNN stream fed a fixed 2-channel positional encoding in place of the LiDAR BEV, fused after
 //! every stage by a transformer over pooled anchor tokens of both streams.
 
-use candle_core::{DType, Device, Module, Tensor};
+use candle_core::{Device, Module, Tensor};
 use candle_nn::VarBuilder;
 use cross_attention::{BlockConfig, LayerNorm, Linear, SelfAttentionBlock};
 use serde::{Deserialize, Serialize};
@@ -357,9 +357,9 @@ pub struct LatentTransFuser {
     tokens: (usize, usize),
 }
 
-/// The 2-channel positional encoding `(1, h, w, 2)`: channel 0 = linspace(−1, 1) down the rows,
-/// channel 1 = linspace(−1, 1) across the columns.
-fn positional_input((h, w): (usize, usize)) -> Result<Tensor> {
+/// The 2-channel positional encoding `(1, h, w, 2)` on `device`: channel 0 = linspace(−1, 1)
+/// down the rows, channel 1 = linspace(−1, 1) across the columns.
+fn positional_input((h, w): (usize, usize), device: &Device) -> Result<Tensor> {
     let lin = |n: usize, i: usize| {
         if n <= 1 {
             0.0
@@ -374,7 +374,7 @@ fn positional_input((h, w): (usize, usize)) -> Result<Tensor> {
             data.push(lin(w, x));
         }
     }
-    Ok(Tensor::from_vec(data, (1, h, w, 2), &Device::Cpu)?)
+    Ok(Tensor::from_vec(data, (1, h, w, 2), device)?)
 }
 
 impl LatentTransFuser {
@@ -402,7 +402,7 @@ impl LatentTransFuser {
             fusions,
             image_proj: Linear::new(last, config.out_features, vb.pp("image_proj"))?,
             pos_proj: Linear::new(last, config.out_features, vb.pp("pos_proj"))?,
-            pos_input: positional_input(config.pos_grid)?.to_dtype(DType::F32)?,
+            pos_input: positional_input(config.pos_grid, vb.device())?.to_dtype(vb.dtype())?,
             config: config.clone(),
             tokens,
         })

@@ -240,20 +240,9 @@ impl CustomOp3 for AttentionOp {
     }
 }
 
-/// Multi-head attention `softmax(Q Kᵀ / √d) V` per head.
-///
-/// `q` `(batch, queries, heads·d)`, `k`, `v` `(batch, keys, heads·d)` → the output
-/// `(batch, queries, heads·d)` (differentiable in `q`, `k`, `v`) and the attention weights
-/// `(batch, heads, queries, keys)` (detached, for inspection).
-///
-/// # Errors
-/// On mismatched shapes, `heads` not dividing the width, or a dtype other than `f32`/`f64`.
-pub fn multi_head_attention(
-    q: &Tensor,
-    k: &Tensor,
-    v: &Tensor,
-    heads: usize,
-) -> candle_core::Result<(Tensor, Tensor)> {
+/// The sizes of an attention call on `q` `(batch, queries, heads·d)`, `k`, `v`
+/// `(batch, keys, heads·d)`, or an error when they do not fit together.
+pub(crate) fn check_dims(q: &Tensor, k: &Tensor, v: &Tensor, heads: usize) -> candle_core::Result<Dims> {
     let (b, n, width) = q.dims3()?;
     let (bk, m, wk) = k.dims3()?;
     if heads == 0 || !width.is_multiple_of(heads) || bk != b || wk != width || v.dims() != k.dims() {
@@ -264,13 +253,42 @@ pub fn multi_head_attention(
             v.dims()
         );
     }
-    let dims = Dims {
+    Ok(Dims {
         batch: b,
         queries: n,
         keys: m,
         heads,
         head_dim: width / heads,
-    };
+    })
+}
+
+/// Multi-head attention `softmax(Q Kᵀ / √d) V` per head.
+///
+/// `q` `(batch, queries, heads·d)`, `k`, `v` `(batch, keys, heads·d)` → the output
+/// `(batch, queries, heads·d)` (differentiable in `q`, `k`, `v`) and the attention weights
+/// `(batch, heads, queries, keys)` (detached, for inspection). Off the CPU, or inside
+/// [`super::fallback::with_composite_ops`], runs [`super::fallback::multi_head_attention`].
+///
+/// # Errors
+/// On mismatched shapes, `heads` not dividing the width, or (CPU kernel) a dtype other than
+/// `f32`/`f64`.
+pub fn multi_head_attention(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    heads: usize,
+) -> candle_core::Result<(Tensor, Tensor)> {
+    if !super::fallback::use_fused(q.device()) {
+        return super::fallback::multi_head_attention(q, k, v, heads);
+    }
+    let dims = check_dims(q, k, v, heads)?;
+    let Dims {
+        batch: b,
+        queries: n,
+        keys: m,
+        ..
+    } = dims;
+    let width = dims.width();
     let scale = 1.0 / (dims.head_dim as f64).sqrt();
     let name = "ssil-attention";
     let (qd, kd, vd) = (

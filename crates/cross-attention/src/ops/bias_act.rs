@@ -91,11 +91,16 @@ impl CustomOp2 for BiasActOp {
 }
 
 /// The backward of a bias add (and ReLU when `relu`) given the upstream gradient `grad` and the
-/// op's output `res`, both `(…, n)`: returns `(d pre-bias input, d bias (n,))`.
+/// op's output `res`, both `(…, n)`: returns `(d pre-bias input, d bias (n,))`. Off the CPU,
+/// or inside [`super::fallback::with_composite_ops`], runs
+/// [`super::fallback::bias_act_backward`].
 ///
 /// # Errors
-/// On a dtype other than `f32`/`f64`.
+/// On an empty last dimension, or (CPU kernel) a dtype other than `f32`/`f64`.
 pub fn bias_act_backward(grad: &Tensor, res: &Tensor, relu: bool) -> candle_core::Result<(Tensor, Tensor)> {
+    if !super::fallback::use_fused(grad.device()) {
+        return super::fallback::bias_act_backward(grad, res, relu);
+    }
     let grad = grad.contiguous()?;
     let n = grad.dims().last().copied().unwrap_or(0);
     let rows = grad.elem_count() / n.max(1);
@@ -154,10 +159,14 @@ impl CustomOp1 for ColumnSumOp {
 /// `act(x + b)` with `b` broadcast over the last dimension and `act` = ReLU when `relu`, else
 /// the identity; differentiable in `x` and `b`.
 ///
-/// `x`: `(…, n)`; `b`: `(n,)`.
+/// `x`: `(…, n)`; `b`: `(n,)`. Off the CPU, or inside
+/// [`super::fallback::with_composite_ops`], runs [`super::fallback::bias_act`].
 ///
 /// # Errors
-/// On a dtype other than `f32`/`f64` or a bias of the wrong length.
+/// On a bias of the wrong length, or (CPU kernel) a dtype other than `f32`/`f64`.
 pub fn bias_act(x: &Tensor, b: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
+    if !super::fallback::use_fused(x.device()) {
+        return super::fallback::bias_act(x, b, relu);
+    }
     x.contiguous()?.apply_op2(&b.contiguous()?, BiasActOp { relu })
 }

@@ -26,7 +26,7 @@ use crate::scratch::{give, take};
 
 /// Where each parameter lies in the flat parameter vector.
 #[derive(Debug, Clone)]
-struct ParamLayout {
+pub(super) struct ParamLayout {
     /// `[start, end)` per parameter, in [`Param`] order (the context norm absent for
     /// self-attention).
     ranges: Vec<(usize, usize)>,
@@ -82,7 +82,7 @@ impl ParamLayout {
 
 /// The block's sizes.
 #[derive(Debug, Clone, Copy)]
-struct BlockDims {
+pub(super) struct BlockDims {
     attn: Dims,
     eps: f64,
 }
@@ -512,23 +512,15 @@ impl CustomOp3 for CrossBlockOp {
     }
 }
 
-/// A pre-norm transformer block as one graph node: `x` `(batch, queries, d)`, `context`
-/// `(batch, keys, d)` for cross-attention (`None`: self-attention), `params` in the order
-/// norm_q (weight, bias), norm_kv (weight, bias; cross-attention only), q, k, v, out
-/// (weight, bias each), norm2 (weight, bias), fc1, fc2 (weight, bias each).
-///
-/// Returns the block output `(batch, queries, d)` (differentiable in `x`, `context` and every
-/// parameter) and the attention weights `(batch, heads, queries, keys)` (detached).
-///
-/// # Errors
-/// On a wrong number of parameters, mismatched shapes, or a dtype other than `f32`/`f64`.
-pub fn transformer_block(
+/// Checks the block's inputs (parameter count and shapes, context batch, heads dividing the
+/// width) and returns where each parameter lies in the flat vector and the block's sizes.
+pub(super) fn check(
     x: &Tensor,
     context: Option<&Tensor>,
     params: &[&Tensor],
     heads: usize,
     eps: f64,
-) -> candle_core::Result<(Tensor, Tensor)> {
+) -> candle_core::Result<(ParamLayout, BlockDims)> {
     let name = "ssil-attention-block";
     let cross = context.is_some();
     let want = if cross { 18 } else { 16 };
@@ -590,6 +582,40 @@ pub fn transformer_block(
         },
         eps,
     };
+    Ok((lay, dims))
+}
+
+/// A pre-norm transformer block as one graph node: `x` `(batch, queries, d)`, `context`
+/// `(batch, keys, d)` for cross-attention (`None`: self-attention), `params` in the order
+/// norm_q (weight, bias), norm_kv (weight, bias; cross-attention only), q, k, v, out
+/// (weight, bias each), norm2 (weight, bias), fc1, fc2 (weight, bias each).
+///
+/// Returns the block output `(batch, queries, d)` (differentiable in `x`, `context` and every
+/// parameter) and the attention weights `(batch, heads, queries, keys)` (detached). Off the
+/// CPU, or inside [`super::fallback::with_composite_ops`], runs
+/// [`super::fallback::transformer_block`].
+///
+/// # Errors
+/// On a wrong number of parameters, mismatched shapes, or (CPU kernel) a dtype other than
+/// `f32`/`f64`.
+pub fn transformer_block(
+    x: &Tensor,
+    context: Option<&Tensor>,
+    params: &[&Tensor],
+    heads: usize,
+    eps: f64,
+) -> candle_core::Result<(Tensor, Tensor)> {
+    if !super::fallback::use_fused(x.device()) {
+        return super::fallback::transformer_block(x, context, params, heads, eps);
+    }
+    let name = "ssil-attention-block";
+    let (lay, dims) = check(x, context, params, heads, eps)?;
+    let Dims {
+        batch: b,
+        queries: n,
+        keys: m,
+        ..
+    } = dims.attn;
     let flat: Vec<Tensor> = params
         .iter()
         .map(|p| p.flatten_all())

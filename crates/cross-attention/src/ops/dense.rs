@@ -110,11 +110,15 @@ impl CustomOp3 for DenseOp {
 }
 
 /// `act(x Wᵀ + b)` over the last dimension: `x` `(…, in)`, `w` `(out, in)`, `b` `(out,)` →
-/// `(…, out)`; ReLU when `relu`. Differentiable in all three.
+/// `(…, out)`; ReLU when `relu`. Differentiable in all three. Off the CPU, or inside
+/// [`super::fallback::with_composite_ops`], runs [`super::fallback::dense`].
 ///
 /// # Errors
-/// On mismatched shapes or a dtype other than `f32`/`f64`.
+/// On mismatched shapes, or (CPU kernel) a dtype other than `f32`/`f64`.
 pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
+    if !super::fallback::use_fused(x.device()) {
+        return super::fallback::dense(x, w, b, relu);
+    }
     let (out_dim, in_dim) = w.dims2()?;
     let dims = x.dims();
     if dims.last() != Some(&in_dim) || b.dims() != [out_dim] || in_dim == 0 {

@@ -253,11 +253,15 @@ fn check_dims(name: &str, l: &Layout, g: usize, b: usize) -> candle_core::Result
 /// Layer norm of `x` over its last dimension: `(x − mean) / sqrt(var + eps) · gamma + beta`,
 /// with gradients for all three inputs.
 ///
-/// `x`: `(…, d)`; `gamma`, `beta`: `(d,)`. Returns the shape of `x`.
+/// `x`: `(…, d)`; `gamma`, `beta`: `(d,)`. Returns the shape of `x`. Off the CPU, or inside
+/// [`super::fallback::with_composite_ops`], runs [`super::fallback::layer_norm`].
 ///
 /// # Errors
-/// On a dtype other than `f32`/`f64` or mismatched dimensions.
+/// On mismatched dimensions, or (CPU kernel) a dtype other than `f32`/`f64`.
 pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f64) -> candle_core::Result<Tensor> {
+    if !super::fallback::use_fused(x.device()) {
+        return super::fallback::layer_norm(x, gamma, beta, eps);
+    }
     let x = x.contiguous()?;
     let gamma = gamma.contiguous()?;
     let beta = beta.contiguous()?;

@@ -124,10 +124,14 @@ impl CustomOp2 for SoftmaxBwdOp {
 
 /// `softmax(scale · x)` over the last dimension, with a gradient.
 ///
-/// `x`: `(…, n)`; returns the same shape, each last-dimension row summing to one.
+/// `x`: `(…, n)`; returns the same shape, each last-dimension row summing to one. Off the CPU,
+/// or inside [`super::fallback::with_composite_ops`], runs [`super::fallback::softmax_last_dim`].
 ///
 /// # Errors
-/// On a dtype other than `f32`/`f64` or an empty last dimension.
+/// On an empty last dimension, or (CPU kernel) a dtype other than `f32`/`f64`.
 pub fn softmax_last_dim(x: &Tensor, scale: f64) -> candle_core::Result<Tensor> {
+    if !super::fallback::use_fused(x.device()) {
+        return super::fallback::softmax_last_dim(x, scale);
+    }
     x.contiguous()?.apply_op1(SoftmaxOp { scale })
 }

@@ -4,5 +4,6 @@
 
 mod common;
 mod conv;
+mod fallback;
 mod nets;
 mod training;

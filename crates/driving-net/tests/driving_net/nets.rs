@@ -114,7 +114,7 @@ fn every_backbone_and_conditioning_has_the_right_shapes() {
 }
 
 #[test]
-fn every_variable_of_every_network_gets_a_gradient() {
+pub fn every_variable_of_every_network_gets_a_gradient() {
     for backbone in [tiny_pilotnet(), tiny_transfuser(), tiny_transfuser_normed()] {
         for (name, cond) in tiny_conditionings() {
             let model = Model::new(&tiny_config(backbone.clone(), cond), 3).unwrap();
