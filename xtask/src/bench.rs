@@ -13,11 +13,12 @@ pub fn run_bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
     match args.first().map(String::as_str) {
         Some("odometry") => odometry(root, &args[1..]),
         Some("net") => net(root, &args[1..]),
-        other => bail!("unknown benchmark {other:?}; known: odometry, net"),
+        Some("shards") => crate::cluster::bench_shards(root, &args[1..]),
+        other => bail!("unknown benchmark {other:?}; known: odometry, net, shards"),
     }
 }
 
-fn flag<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
+pub fn flag<'a>(args: &'a [String], name: &str) -> Option<&'a str> {
     args.iter()
         .position(|a| a == name)
         .and_then(|i| args.get(i + 1))
@@ -52,7 +53,7 @@ fn num(v: &Value, key: &str) -> anyhow::Result<f64> {
         .with_context(|| format!("missing number `{key}` in {v}"))
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
     if n == 0 {

@@ -9,6 +9,7 @@ use std::process::Command;
 use anyhow::{Context as _, bail};
 
 mod bench;
+mod cluster;
 mod fuzz;
 
 const USAGE: &str = "\
@@ -27,6 +28,11 @@ tasks:
                         our candle training steps against PyTorch on the CPU (venv under
                         target/, about 5 GB), 2 threads each, N interleaved rounds (default
                         5): medians and ratios
+  bench shards [--rounds N]
+                        the smoke preset's data stages (3 training towns + the test town) as
+                        1 … cores shard processes of one thread each, and as one process on every
+                        core; N interleaved rounds (default 3): median wall time, items/min,
+                        speed-up
   interop               check with the Python `mcap` + `mcap-ros2-support` readers (venv under
                         target/) that bags written by dataset-mcap decode there
   fuzz [--seconds N] [--target NAME]
@@ -37,6 +43,13 @@ tasks:
                         the expert drives every evaluation route of a town (default town10, the
                         held-out test town) under N traffic seeds (default 5); fails unless each
                         seed's mean RC ≥ 95 % and DS ≥ 90 % (issue 4's target)
+  slurm-check           a one-node Slurm cluster on this machine (Debian's slurm-wlm and munge,
+                        installed when missing; root or sudo) runs deploy/slurm/ on the smoke
+                        preset with 3 training towns: the data stages as a 4-shard job array,
+                        then training and report;
+                        fails unless every stage equals a single-process run's; stops its daemons
+  k8s-check             deploy/k8s/*.yaml against the Kubernetes API schema (PyPI's
+                        kubernetes-validate, strict; venv under target/)
   ci                    run what CI runs (.ci/run)
 ";
 
@@ -50,6 +63,8 @@ fn main() -> anyhow::Result<()> {
         Some("bench") => bench::run_bench(&root, &args[1..]),
         Some("fuzz") => fuzz::run(&root, &args[1..]),
         Some("expert") => expert(&root, &args[1..]),
+        Some("slurm-check") => cluster::slurm_check(&root),
+        Some("k8s-check") => cluster::k8s_check(&root),
         Some("ci") => run(Command::new("bash").arg(root.join(".ci/run")).current_dir(&root)),
         Some("-h" | "--help") | None => {
             #[allow(clippy::print_stdout)]
