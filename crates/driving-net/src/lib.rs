@@ -67,5 +67,8 @@ pub use schedule::LrSchedule;
 pub use train::{EpochStats, Event, StepStats, TrainConfig, TrainReport, Trainer, evaluate_mse};
 pub use transfuser::{LatentTransFuser, TransFuserConfig};
 
+/// Where a model lives and trains (`Device::Cpu`, or a CUDA / Metal device when candle is built
+/// with that feature); re-exported so that callers need no direct candle dependency.
+pub use candle_core::Device;
 pub use cross_attention::KeyValueForm;
 pub use cross_attention::ops::fallback;

@@ -20,6 +20,10 @@ pub struct DriveArgs {
     /// output scale), or `expert` to score the expert driver.
     #[arg(long)]
     pub model: String,
+    /// Where the network runs: `cpu`, `cuda` or `cuda:N` (CUDA needs an `ssil` built with
+    /// `--features cuda`).
+    #[arg(long, default_value = "cpu", value_name = "DEVICE")]
+    pub device: crate::pipeline::learn::ComputeDevice,
     /// Output × this = steering-wheel angle in rad, for a model without `policy.json`.
     #[arg(long)]
     pub target_scale: Option<f64>,
@@ -57,6 +61,8 @@ pub struct DriveArgs {
 
 /// Runs `ssil drive`.
 pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
+    // First: a device that cannot open fails before any work.
+    let device = args.device.open()?;
     let route_length_m = match args.route_length_m.as_deref() {
         Some(&[lo, hi]) if lo > 0.0 && hi >= lo && hi.is_finite() => Some([lo, hi]),
         Some(_) => bail!("--route-length-m must be MIN,MAX with 0 < MIN ≤ MAX"),
@@ -92,7 +98,7 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
                 path.display()
             ),
         };
-        Some(Policy::load(&path, scale)?)
+        Some(Policy::load_on(&path, scale, &device)?)
     };
     let world = World::new(&town_spec(&args.town)?, args.seed)?;
     let weather = args

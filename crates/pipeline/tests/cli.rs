@@ -1036,3 +1036,57 @@ fn shards_split_the_data_stages_disjointly_and_gather_into_the_single_run() {
         );
     }
 }
+
+#[test]
+fn a_cuda_device_on_a_cpu_build_is_a_clear_error() {
+    // The tests build ssil without the `cuda` feature: CUDA cannot open, and says why, before
+    // any work (the model file does not even exist).
+    let dir = TempDir::new("device");
+    let out = dir.0.join("out");
+    for (args, n) in [
+        (
+            vec![
+                "drive",
+                "--model",
+                "nope.safetensors",
+                "--out",
+                s(&out),
+                "--device",
+                "cuda:1",
+            ],
+            1,
+        ),
+        (
+            vec![
+                "pipeline",
+                "--preset",
+                "smoke",
+                "--out-dir",
+                s(&out),
+                "--device",
+                "cuda",
+            ],
+            0,
+        ),
+    ] {
+        let o = ssil(&args);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(
+            e.contains(&format!("--device cuda:{n}: cannot open CUDA device {n}"))
+                && e.contains("--features cuda"),
+            "{e}"
+        );
+    }
+    let o = ssil(&[
+        "drive",
+        "--model",
+        "m.safetensors",
+        "--out",
+        s(&out),
+        "--device",
+        "tpu",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("expected cpu, cuda or cuda:N"));
+}

@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::{Context as _, bail};
 use driving_net::{
-    AdamWConfig, EpochStats, Event, Labels, LrSchedule, Model, SampleSource as _, TrainConfig, Trainer,
-    load_batch,
+    AdamWConfig, Device, EpochStats, Event, Labels, LrSchedule, Model, SampleSource as _, TrainConfig,
+    Trainer, load_batch,
 };
 use serde::{Deserialize, Serialize};
 
@@ -19,6 +19,70 @@ use super::labels::Targets;
 use super::samples::{ByteSamples, FrameTable, instruction_name};
 use super::stage::StageCtx;
 use crate::fsio::{progress_bar, write_atomic};
+
+/// Where the networks train and run (`--device`): the CPU (the fused kernels), or CUDA device N
+/// (every custom op's composite fallback; needs `ssil` built with `--features cuda`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ComputeDevice {
+    /// The CPU.
+    #[default]
+    Cpu,
+    /// CUDA device with this ordinal.
+    Cuda(usize),
+}
+
+impl std::str::FromStr for ComputeDevice {
+    type Err = String;
+
+    /// `cpu`, `cuda` (device 0) or `cuda:N`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim() {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda(0)),
+            other => other
+                .strip_prefix("cuda:")
+                .and_then(|n| n.parse().ok())
+                .map(Self::Cuda)
+                .ok_or_else(|| format!("--device {s}: expected cpu, cuda or cuda:N")),
+        }
+    }
+}
+
+impl std::fmt::Display for ComputeDevice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Cpu => write!(f, "cpu"),
+            Self::Cuda(n) => write!(f, "cuda:{n}"),
+        }
+    }
+}
+
+impl ComputeDevice {
+    /// Opens the device.
+    ///
+    /// # Errors
+    /// When it cannot be opened, saying why (for CUDA: no driver or device, or an `ssil` built
+    /// without the `cuda` feature).
+    pub fn open(self) -> anyhow::Result<Device> {
+        match self {
+            Self::Cpu => Ok(Device::Cpu),
+            Self::Cuda(n) => Device::new_cuda(n).map_err(|e| {
+                anyhow::anyhow!(
+                    "--device {self}: cannot open CUDA device {n}: {e} (an ssil built without the `cuda` feature \
+                     has the CPU only: cargo build --release -p pipeline --features cuda, which needs nvcc and the \
+                     CUDA headers)"
+                )
+            }),
+        }
+    }
+
+    /// The stage-key part of the device: none on the CPU (so CPU runs keep their stages), its
+    /// name elsewhere (its numerics differ in the last bits).
+    #[must_use]
+    pub fn key_input(self) -> Option<String> {
+        (self != Self::Cpu).then(|| format!("device:{self}"))
+    }
+}
 
 /// Set by Ctrl-C while a training runs: it stops at the next step and keeps its checkpoint.
 pub static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -163,6 +227,7 @@ pub fn train(
     seed: u64,
     drives: &[TrainingDrive],
     fine_tune: Option<&FineTune>,
+    device: &Device,
     ctx: &StageCtx,
 ) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
     let net = spec.net_config();
@@ -277,20 +342,21 @@ pub fn train(
     let ckpt = ctx.dir.join("checkpoints");
     let mut resumed_from_step = None;
     let mut trainer = if ctx.resuming && ckpt.join("last.safetensors").is_file() {
-        let t = Trainer::resume(&ckpt)?;
+        let t = Trainer::resume_on(&ckpt, device)?;
         if t.config() != &config || t.model().config() != &net {
             bail!("{}: checkpoint of another configuration", ckpt.display());
         }
         resumed_from_step = Some(t.global_step());
         t
     } else if let Some(f) = fine_tune {
-        let model = Model::load(&f.init).with_context(|| format!("{}: cannot load", f.init.display()))?;
+        let model =
+            Model::load_on(&f.init, device).with_context(|| format!("{}: cannot load", f.init.display()))?;
         if model.config() != &net {
             bail!("{}: a different network than {}", f.init.display(), spec.name());
         }
         Trainer::from_model(model, config.clone())?.with_checkpoint_dir(&ckpt)
     } else {
-        Trainer::new(&net, config.clone())?.with_checkpoint_dir(&ckpt)
+        Trainer::new_on(&net, config.clone(), device)?.with_checkpoint_dir(&ckpt)
     };
     let steps_per_epoch = train_set.len().div_ceil(settings.batch_size);
     let total = steps_per_epoch * settings.epochs;
@@ -430,13 +496,14 @@ pub struct Policy {
 }
 
 impl Policy {
-    /// Loads `model.safetensors` of a train stage.
+    /// Loads `model.safetensors` of a train stage onto `device`.
     ///
     /// # Errors
     /// When the file cannot be read.
-    pub fn load(path: &Path, target_scale_rad: f64) -> anyhow::Result<Self> {
+    pub fn load_on(path: &Path, target_scale_rad: f64, device: &Device) -> anyhow::Result<Self> {
         Ok(Self {
-            model: Model::load(path).with_context(|| format!("{}: cannot load", path.display()))?,
+            model: Model::load_on(path, device)
+                .with_context(|| format!("{}: cannot load", path.display()))?,
             target_scale_rad,
         })
     }
@@ -587,6 +654,23 @@ mod tests {
         let mut end = drive;
         end.targets.lookahead_m[1] = None;
         assert_eq!(targets_of(&ssil, &end).expect("targets")[2], None);
+    }
+
+    #[test]
+    fn devices_parse_and_only_a_non_cpu_one_joins_the_keys() {
+        assert_eq!("cpu".parse::<ComputeDevice>(), Ok(ComputeDevice::Cpu));
+        assert_eq!("cuda".parse::<ComputeDevice>(), Ok(ComputeDevice::Cuda(0)));
+        assert_eq!("cuda:3".parse::<ComputeDevice>(), Ok(ComputeDevice::Cuda(3)));
+        for bad in ["gpu", "cuda:", "cuda:x", "metal"] {
+            let e = bad.parse::<ComputeDevice>().expect_err(bad);
+            assert!(e.starts_with(&format!("--device {bad}")), "{e}");
+        }
+        assert_eq!(ComputeDevice::Cpu.key_input(), None);
+        assert_eq!(
+            ComputeDevice::Cuda(1).key_input().as_deref(),
+            Some("device:cuda:1")
+        );
+        assert!(matches!(ComputeDevice::Cpu.open(), Ok(Device::Cpu)));
     }
 
     #[test]

@@ -91,6 +91,10 @@ pub struct PipelineArgs {
     /// their outputs, trains and reports (see `docs/scale.md`).
     #[arg(long, value_name = "I/N")]
     pub shard: Option<Shard>,
+    /// Where the networks train and run: `cpu`, `cuda` or `cuda:N` (CUDA needs an `ssil` built
+    /// with `--features cuda`). A non-CPU device joins the training and evaluation stages' keys.
+    #[arg(long, default_value = "cpu", value_name = "DEVICE")]
+    pub device: learn::ComputeDevice,
     /// Stop as if interrupted after this many training steps (shows and tests resuming).
     #[arg(long, hide = true)]
     pub interrupt_after_steps: Option<u64>,
@@ -191,6 +195,15 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
     });
     let started = Instant::now();
 
+    // First: a device that cannot open fails before any work (a dry run needs none).
+    let compute = Compute {
+        device: if args.dry_run {
+            driving_net::Device::Cpu
+        } else {
+            args.device.open()?
+        },
+        key: args.device.key_input(),
+    };
     let data = match (args.dataset, &args.root) {
         (None, _) => synthetic(&cfg, runner, args.shard)?,
         (Some(kind), Some(root)) => recorded(kind, root, &args.source, &cfg, runner, args.shard)?,
@@ -242,6 +255,7 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
     let first_ssil = cfg.models.iter().position(|m| m.supervision == Supervision::Ssil);
     let ctx = ModelCtx {
         cfg: &cfg,
+        compute: &compute,
         runner,
         data: &data,
         drives: &drives,
@@ -264,7 +278,13 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
     };
 
     let feature_learning = match (&data.plans, cfg.feature_learning.enabled) {
-        (Some((test_plan, _)), true) => Some(feature_learning(&cfg, runner, test_plan, &trained_files)?),
+        (Some((test_plan, _)), true) => Some(feature_learning(
+            &cfg,
+            runner,
+            &compute,
+            test_plan,
+            &trained_files,
+        )?),
         _ => None,
     };
 
@@ -311,11 +331,18 @@ fn run_stages(args: &PipelineArgs, cfg: &PipelineConfig, runner: &Runner) -> any
 /// What every model chain reads.
 struct ModelCtx<'a> {
     cfg: &'a PipelineConfig,
+    compute: &'a Compute,
     runner: &'a Runner,
     data: &'a Prepared,
     drives: &'a [TrainingDrive],
     test_table: &'a FrameTable,
     test_hashes: &'a [String],
+}
+
+/// The device the networks train and run on, and its part of the stage keys (none on the CPU).
+struct Compute {
+    device: driving_net::Device,
+    key: Option<String>,
 }
 
 /// One trained and evaluated model.
@@ -338,6 +365,7 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Model
             inputs.push(l.hash_of("targets.json")?);
         }
     }
+    inputs.extend(c.compute.key.clone());
     let key_config = (spec, spec.net_config(), &cfg.train, cfg.seed);
     let trained = runner.run(&name, &key_config, &inputs, |ctx| {
         learn::train(
@@ -346,6 +374,7 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Model
             spec.seed.or(cfg.train.seed).unwrap_or(cfg.seed),
             c.drives,
             None,
+            &c.compute.device,
             ctx,
         )
     })?;
@@ -365,8 +394,9 @@ fn model_chain(c: &ModelCtx<'_>, i: usize, record: bool) -> anyhow::Result<Model
         ),
     );
     let model_file = trained.path("model.safetensors");
-    let policy = Policy::load(&model_file, t.target_scale_rad)?;
-    let model_hash = trained.hashes();
+    let policy = Policy::load_on(&model_file, t.target_scale_rad, &c.compute.device)?;
+    let mut model_hash = trained.hashes();
+    model_hash.extend(c.compute.key.clone());
 
     let name = format!("open-loop/{}", spec.name());
     let open_inputs = [model_hash.clone(), c.test_hashes.to_vec()].concat();
@@ -706,6 +736,7 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
 fn feature_learning(
     cfg: &PipelineConfig,
     runner: &Runner,
+    compute: &Compute,
     plan: &EvalPlan,
     trained: &[(config::ModelSpec, PathBuf, Vec<String>)],
 ) -> anyhow::Result<report::FeatureLearningResult> {
@@ -762,6 +793,7 @@ fn feature_learning(
         if fine_tune.is_some() {
             inputs.extend(features_hash.iter().cloned());
         }
+        inputs.extend(compute.key.clone());
         let key_config = (sil, &cfg.train, cfg.seed, fine_tune.is_some());
         let t = runner.run(&name, &key_config, &inputs, |ctx| {
             learn::train(
@@ -770,6 +802,7 @@ fn feature_learning(
                 cfg.train.seed.unwrap_or(cfg.seed),
                 &small,
                 fine_tune.as_ref(),
+                &compute.device,
                 ctx,
             )
         })?;
@@ -781,16 +814,14 @@ fn feature_learning(
                 t.summary.train_samples, t.summary.val_samples
             ),
         );
-        let policy = Policy::load(&t.path("model.safetensors"), t.summary.target_scale_rad)?;
-        let closed = drive::stage(
-            runner,
-            &label,
-            Some(&policy),
-            &t.hashes(),
-            plan,
-            &f.vehicle,
-            false,
+        let policy = Policy::load_on(
+            &t.path("model.safetensors"),
+            t.summary.target_scale_rad,
+            &compute.device,
         )?;
+        let mut hashes = t.hashes();
+        hashes.extend(compute.key.clone());
+        let closed = drive::stage(runner, &label, Some(&policy), &hashes, plan, &f.vehicle, false)?;
         results.push((label, t.summary, closed.summary));
     }
     let mut it = results.into_iter();
