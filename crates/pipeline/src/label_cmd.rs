@@ -93,6 +93,11 @@ pub struct LabelArgs {
     /// Scene name or 0-based index, with `--dataset`.
     #[arg(long, default_value = "0")]
     pub scene: String,
+    /// Label every scene of shard I of N (0-based; scene j belongs to shard j mod N) instead of
+    /// one: `--out` is then a directory that receives `<scene>.csv` per scene. Shards write
+    /// disjoint files, so they can run at once into one directory (see `docs/scale.md`).
+    #[arg(long, value_name = "I/N", requires = "dataset", conflicts_with = "scene")]
+    pub shard: Option<crate::pipeline::shard::Shard>,
     /// Reader settings (nuScenes version, MCAP topics).
     #[command(flatten)]
     pub source: SourceOptions,
@@ -154,7 +159,7 @@ pub struct LabelArgs {
     /// PID aim point: the first future pose farther than this, metres.
     #[arg(long, default_value_t = 3.5)]
     pub pid_aim_m: f64,
-    /// Output CSV.
+    /// Output CSV (with `--shard`: the directory of one CSV per scene).
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -217,13 +222,8 @@ pub fn labels_for(
     Ok(labels)
 }
 
-/// The poses of a `--dataset` scene: `(trajectory, axes, lateral offset, frames whose label
-/// rests on a degenerate registration)`.
-fn dataset_trajectory(
-    args: &LabelArgs,
-    kind: ScanDataset,
-    root: &Path,
-) -> anyhow::Result<(Trajectory, AxisConvention, f64, Vec<bool>)> {
+/// KITTI sequences and PCD folders are one sequence each: their poses are labelled with `--poses`.
+fn check_has_scenes(kind: ScanDataset) -> anyhow::Result<()> {
     if matches!(kind, ScanDataset::Kitti | ScanDataset::PcdDir) {
         bail!(
             "--dataset {}: a sequence without scenes; label its pose file with --poses (KITTI's \
@@ -233,8 +233,20 @@ fn dataset_trajectory(
                 .unwrap_or_default()
         );
     }
+    Ok(())
+}
+
+/// The poses of a `--dataset` scene: `(trajectory, axes, lateral offset, frames whose label
+/// rests on a degenerate registration)`.
+fn dataset_trajectory(
+    args: &LabelArgs,
+    kind: ScanDataset,
+    root: &Path,
+    scene: &str,
+) -> anyhow::Result<(Trajectory, AxisConvention, f64, Vec<bool>)> {
+    check_has_scenes(kind)?;
     let ds = open_driving(kind, root, &args.source)?;
-    let scene = scene_index(ds.as_ref(), &args.scene, root)?;
+    let scene = scene_index(ds.as_ref(), scene, root)?;
     let name = ds.scenes()[scene].name.clone();
     let so = scene_odometry::run(ds.as_ref(), scene, OdometryConfig::default())?;
     let offset = so.vehicle_from_lidar.map_or(0.0, |v| v.translation.x);
@@ -257,6 +269,84 @@ fn dataset_trajectory(
 
 /// Runs `ssil label`.
 pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
+    match (args.shard, args.dataset, &args.root) {
+        (Some(shard), Some(kind), Some(root)) => run_shard(args, shard, kind, root),
+        _ => label_into(args, &args.scene, &args.out),
+    }
+}
+
+/// `--shard I/N`: every scene of the shard into `<out>/<scene>.csv`.
+fn run_shard(
+    args: &LabelArgs,
+    shard: crate::pipeline::shard::Shard,
+    kind: ScanDataset,
+    root: &Path,
+) -> anyhow::Result<()> {
+    check_has_scenes(kind)?;
+    let names: Vec<String> = open_driving(kind, root, &args.source)?
+        .scenes()
+        .iter()
+        .map(|s| s.name.clone())
+        .collect();
+    let files =
+        scene_files(&names).with_context(|| format!("{}: cannot shard its scenes", root.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let mine: Vec<usize> = (0..names.len()).filter(|&j| shard.owns(j)).collect();
+    for &j in &mine {
+        label_into(args, &j.to_string(), &args.out.join(&files[j]))?;
+    }
+    #[allow(clippy::print_stderr)] // a summary for the user
+    {
+        eprintln!(
+            "shard {shard}: labelled {} of the {} scenes of {} into {}",
+            mine.len(),
+            names.len(),
+            root.display(),
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+/// One CSV file name per scene, `<scene>.csv` (a bag's `.mcap` left out) with every character
+/// but ASCII letters, digits, `.`, `_` and `-` replaced by `_`.
+///
+/// # Errors
+/// When two scenes would share a file.
+fn scene_files(names: &[String]) -> anyhow::Result<Vec<String>> {
+    let files: Vec<String> = names
+        .iter()
+        .map(|n| {
+            let safe: String = n
+                .strip_suffix(".mcap")
+                .unwrap_or(n)
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .collect();
+            format!("{safe}.csv")
+        })
+        .collect();
+    let mut seen = std::collections::HashMap::new();
+    for (j, f) in files.iter().enumerate() {
+        if let Some(i) = seen.insert(f.as_str(), j) {
+            bail!(
+                "scenes {i} ({}) and {j} ({}) would both be written to {f}",
+                names[i],
+                names[j]
+            );
+        }
+    }
+    Ok(files)
+}
+
+/// Labels the pose file, or scene `scene` of the dataset, into `out`.
+fn label_into(args: &LabelArgs, scene: &str, out: &Path) -> anyhow::Result<()> {
     let (trajectory, axes, offset, degenerate) = match (&args.poses, args.dataset, &args.root) {
         (Some(poses), None, None) => {
             let frame = args.frame.context("--poses needs --frame")?;
@@ -264,11 +354,11 @@ pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
             let n = t.len();
             (t, AxisConvention::from(frame), 0.0, vec![false; n])
         }
-        (None, Some(kind), Some(root)) => dataset_trajectory(args, kind, root)?,
+        (None, Some(kind), Some(root)) => dataset_trajectory(args, kind, root, scene)?,
         _ => bail!("give either --poses (with --frame) or --dataset with --root"),
     };
     let labels = labels_for(args, &trajectory, axes, offset)?;
-    write_atomic(&args.out, labels_csv::to_csv(&labels).as_bytes())?;
+    write_atomic(out, labels_csv::to_csv(&labels).as_bytes())?;
     let valid = labels.iter().filter(|l| l.status.is_valid()).count();
     // a label of frame i rests on the registrations of frames i - k + 1 ..= i
     let k = args.k.max(1);
@@ -278,14 +368,14 @@ pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
         .map(|l| l.frame)
         .filter(|&i| (i.saturating_sub(k - 1)..=i).any(|j| degenerate.get(j).copied().unwrap_or(false)))
         .collect();
-    tracing::info!(labels = labels.len(), valid, out = %args.out.display(), "labels written");
+    tracing::info!(labels = labels.len(), valid, out = %out.display(), "labels written");
     #[allow(clippy::print_stderr)] // a summary for the user
     {
         eprintln!(
             "wrote {} labels ({} valid) to {}",
             labels.len(),
             valid,
-            args.out.display()
+            out.display()
         );
         if !shaky.is_empty() {
             eprintln!(
@@ -306,4 +396,23 @@ fn list_frames(frames: &[usize]) -> String {
         s.push("…".into());
     }
     s.join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn scene_files_are_safe_names_and_never_shared() {
+        let names = |v: &[&str]| v.iter().map(|s| (*s).to_owned()).collect::<Vec<_>>();
+        assert_eq!(
+            super::scene_files(&names(&["scene-0061", "drive 2/a.mcap", "x.mcap"])).expect("files"),
+            ["scene-0061.csv", "drive_2_a.csv", "x.csv"]
+        );
+        let e = super::scene_files(&names(&["a b", "a/b"]))
+            .expect_err("clash")
+            .to_string();
+        assert!(
+            e.contains("scenes 0 (a b) and 1 (a/b)") && e.contains("a_b.csv"),
+            "{e}"
+        );
+    }
 }

@@ -1090,3 +1090,83 @@ fn a_cuda_device_on_a_cpu_build_is_a_clear_error() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("expected cpu, cuda or cuda:N"));
 }
+
+#[test]
+fn label_shards_split_a_datasets_scenes_and_match_one_scene_runs() {
+    let dir = TempDir::new("label-shards");
+    let runs = dir.0.join("runs");
+    let o = ssil(&[
+        "simulate",
+        "--town",
+        "town01",
+        "--routes",
+        "3",
+        "--minutes",
+        "0.05",
+        "--lidar-beams",
+        "16",
+        "--lidar-columns",
+        "512",
+        "--out",
+        s(&runs),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let label = |extra: &[&str], out: &Path| {
+        let mut args = vec![
+            "label",
+            "--dataset",
+            "synthetic",
+            "--root",
+            s(&runs),
+            "--vehicle",
+            "q7",
+            "--out",
+            s(out),
+        ];
+        args.extend_from_slice(extra);
+        let o = ssil(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let sharded = dir.0.join("sharded");
+    let e0 = label(&["--shard", "0/2"], &sharded);
+    assert!(e0.contains("shard 0/2: labelled 2 of the 3 scenes"), "{e0}");
+    let e1 = label(&["--shard", "1/2"], &sharded);
+    assert!(e1.contains("shard 1/2: labelled 1 of the 3 scenes"), "{e1}");
+    let mut files: Vec<String> = std::fs::read_dir(&sharded)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(
+        files,
+        ["town01-s1-r0.csv", "town01-s1-r1.csv", "town01-s1-r2.csv"]
+    );
+    // Each scene's file is byte for byte the one-scene run's.
+    for (j, f) in files.iter().enumerate() {
+        let one = dir.0.join(format!("one-{j}.csv"));
+        label(&["--scene", &j.to_string()], &one);
+        assert_eq!(
+            std::fs::read(sharded.join(f)).unwrap(),
+            std::fs::read(&one).unwrap(),
+            "{f}"
+        );
+    }
+    // A shard needs a dataset and excludes --scene.
+    let o = ssil(&[
+        "label",
+        "--dataset",
+        "synthetic",
+        "--root",
+        s(&runs),
+        "--vehicle",
+        "q7",
+        "--scene",
+        "1",
+        "--shard",
+        "0/2",
+        "--out",
+        s(&sharded),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}
