@@ -17,9 +17,11 @@ use anyhow::{Context as _, bail};
 
 use crate::{build_ssil, run, say};
 
-/// Shards of the check's job array: one per work item of [`CONFIG`] (3 training towns and the
-/// test town), so that each shard has work.
-const SHARDS: usize = 4;
+/// Work items of [`CONFIG`]: its 3 training towns and the test town.
+const ITEMS: usize = 4;
+
+/// Shards of the check's job array: one per work item, so that each shard has work.
+const SHARDS: usize = ITEMS;
 
 /// The smoke preset with three training towns.
 const CONFIG: &str = "[simulate]\ntrain_towns = [\"town01\", \"town02\", \"town03\"]\n";
@@ -418,7 +420,8 @@ pub fn bench_shards(root: &Path, args: &[String]) -> anyhow::Result<()> {
             times[i].push(s);
         }
     }
-    let items = 4.0;
+    #[allow(clippy::cast_precision_loss)] // a handful of items
+    let items = ITEMS as f64;
     let base_s = crate::bench::median(times[0].clone());
     let mut table = format!(
         "data stages of the smoke preset, 3 training towns + the test town (4 work items), {cores} cores, \

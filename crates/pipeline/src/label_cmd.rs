@@ -240,15 +240,13 @@ fn check_has_scenes(kind: ScanDataset) -> anyhow::Result<()> {
 /// rests on a degenerate registration)`.
 fn dataset_trajectory(
     args: &LabelArgs,
-    kind: ScanDataset,
+    ds: &dyn dataset::DrivingDataset,
     root: &Path,
     scene: &str,
 ) -> anyhow::Result<(Trajectory, AxisConvention, f64, Vec<bool>)> {
-    check_has_scenes(kind)?;
-    let ds = open_driving(kind, root, &args.source)?;
-    let scene = scene_index(ds.as_ref(), scene, root)?;
+    let scene = scene_index(ds, scene, root)?;
     let name = ds.scenes()[scene].name.clone();
-    let so = scene_odometry::run(ds.as_ref(), scene, OdometryConfig::default())?;
+    let so = scene_odometry::run(ds, scene, OdometryConfig::default())?;
     let offset = so.vehicle_from_lidar.map_or(0.0, |v| v.translation.x);
     let (trajectory, degenerate) = match args.poses_from {
         PosesFrom::Odometry => (so.estimate, so.degenerate),
@@ -271,7 +269,12 @@ fn dataset_trajectory(
 pub fn run(args: &LabelArgs) -> anyhow::Result<()> {
     match (args.shard, args.dataset, &args.root) {
         (Some(shard), Some(kind), Some(root)) => run_shard(args, shard, kind, root),
-        _ => label_into(args, &args.scene, &args.out),
+        (None, Some(kind), Some(root)) => {
+            check_has_scenes(kind)?;
+            let ds = open_driving(kind, root, &args.source)?;
+            label_into(args, Some(ds.as_ref()), &args.scene, &args.out)
+        }
+        _ => label_into(args, None, &args.scene, &args.out),
     }
 }
 
@@ -283,17 +286,15 @@ fn run_shard(
     root: &Path,
 ) -> anyhow::Result<()> {
     check_has_scenes(kind)?;
-    let names: Vec<String> = open_driving(kind, root, &args.source)?
-        .scenes()
-        .iter()
-        .map(|s| s.name.clone())
-        .collect();
+    // Opened once for every scene of the shard (a nuScenes index takes seconds to read).
+    let ds = open_driving(kind, root, &args.source)?;
+    let names: Vec<String> = ds.scenes().iter().map(|s| s.name.clone()).collect();
     let files =
         scene_files(&names).with_context(|| format!("{}: cannot shard its scenes", root.display()))?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let mine: Vec<usize> = (0..names.len()).filter(|&j| shard.owns(j)).collect();
     for &j in &mine {
-        label_into(args, &j.to_string(), &args.out.join(&files[j]))?;
+        label_into(args, Some(ds.as_ref()), &j.to_string(), &args.out.join(&files[j]))?;
     }
     #[allow(clippy::print_stderr)] // a summary for the user
     {
@@ -345,16 +346,21 @@ fn scene_files(names: &[String]) -> anyhow::Result<Vec<String>> {
     Ok(files)
 }
 
-/// Labels the pose file, or scene `scene` of the dataset, into `out`.
-fn label_into(args: &LabelArgs, scene: &str, out: &Path) -> anyhow::Result<()> {
-    let (trajectory, axes, offset, degenerate) = match (&args.poses, args.dataset, &args.root) {
+/// Labels the pose file, or scene `scene` of the opened dataset `ds`, into `out`.
+fn label_into(
+    args: &LabelArgs,
+    ds: Option<&dyn dataset::DrivingDataset>,
+    scene: &str,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let (trajectory, axes, offset, degenerate) = match (&args.poses, ds, &args.root) {
         (Some(poses), None, None) => {
             let frame = args.frame.context("--poses needs --frame")?;
             let t = read_trajectory(poses, args.format, args.times.as_deref())?;
             let n = t.len();
             (t, AxisConvention::from(frame), 0.0, vec![false; n])
         }
-        (None, Some(kind), Some(root)) => dataset_trajectory(args, kind, root, scene)?,
+        (None, Some(ds), Some(root)) => dataset_trajectory(args, ds, root, scene)?,
         _ => bail!("give either --poses (with --frame) or --dataset with --root"),
     };
     let labels = labels_for(args, &trajectory, axes, offset)?;

@@ -109,16 +109,11 @@ impl CustomOp3 for DenseOp {
     }
 }
 
-/// `act(x Wᵀ + b)` over the last dimension: `x` `(…, in)`, `w` `(out, in)`, `b` `(out,)` →
-/// `(…, out)`; ReLU when `relu`. Differentiable in all three. Off the CPU, or inside
-/// [`super::fallback::with_composite_ops`], runs [`super::fallback::dense`].
+/// The output shape of `dense(x, w, b)`: `x`'s with the last dimension `w`'s rows.
 ///
 /// # Errors
-/// On mismatched shapes, or (CPU kernel) a dtype other than `f32`/`f64`.
-pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
-    if !super::fallback::use_fused(x.device()) {
-        return super::fallback::dense(x, w, b, relu);
-    }
+/// When `x`'s last dimension is not `w`'s columns (or is 0), or `b` is not `(w's rows,)`.
+pub(crate) fn out_dims(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Vec<usize>> {
     let (out_dim, in_dim) = w.dims2()?;
     let dims = x.dims();
     if dims.last() != Some(&in_dim) || b.dims() != [out_dim] || in_dim == 0 {
@@ -131,6 +126,20 @@ pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> candle_core::Res
     if let Some(last) = out_dims.last_mut() {
         *last = out_dim;
     }
+    Ok(out_dims)
+}
+
+/// `act(x Wᵀ + b)` over the last dimension: `x` `(…, in)`, `w` `(out, in)`, `b` `(out,)` →
+/// `(…, out)`; ReLU when `relu`. Differentiable in all three. Off the CPU, or inside
+/// [`super::fallback::with_composite_ops`], runs [`super::fallback::dense`].
+///
+/// # Errors
+/// On mismatched shapes, or (CPU kernel) a dtype other than `f32`/`f64`.
+pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
+    if !super::fallback::use_fused(x.device()) {
+        return super::fallback::dense(x, w, b, relu);
+    }
+    let out_dims = out_dims(x, w, b)?;
     x.contiguous()?.apply_op3(
         &w.contiguous()?,
         &b.contiguous()?,

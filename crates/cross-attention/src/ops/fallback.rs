@@ -146,18 +146,8 @@ pub fn bias_act_backward(grad: &Tensor, res: &Tensor, relu: bool) -> candle_core
 /// # Errors
 /// On mismatched shapes.
 pub fn dense(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
-    let (out_dim, in_dim) = w.dims2()?;
-    let dims = x.dims();
-    if dims.last() != Some(&in_dim) || b.dims() != [out_dim] || in_dim == 0 {
-        candle_core::bail!(
-            "dense: input {dims:?}, weight ({out_dim}, {in_dim}), bias {:?}",
-            b.dims()
-        );
-    }
-    let mut out_dims = dims.to_vec();
-    if let Some(last) = out_dims.last_mut() {
-        *last = out_dim;
-    }
+    let out_dims = super::dense::out_dims(x, w, b)?;
+    let in_dim = w.dims2()?.1;
     let rows = x.elem_count() / in_dim;
     let y = x.reshape((rows, in_dim))?.matmul(&w.t()?)?.broadcast_add(b)?;
     let y = if relu { y.relu()? } else { y };

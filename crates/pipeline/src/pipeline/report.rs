@@ -867,6 +867,7 @@ fn estimator_table(o: &mut String, r: &Report) {
 /// Plain statements comparing our results with the paper's claims.
 fn findings(r: &Report) -> Vec<String> {
     let mut out = Vec::new();
+    let groups = seed_groups(r);
     for m in r
         .models
         .iter()
@@ -919,7 +920,6 @@ fn findings(r: &Report) -> Vec<String> {
             }
         }
         // Over training seeds, where both were retrained.
-        let groups = seed_groups(r);
         let group_of = |x: &ModelResult| groups.iter().find(|g| std::ptr::eq(g[0], x)).map(|g| group_ds(g));
         if let (Some((ss_town, ss_diag)), Some((sil_town, sil_diag))) = (group_of(ss), group_of(m)) {
             let mean = |v: &[f64]| spread(v).map(|(m, _, _)| m);
