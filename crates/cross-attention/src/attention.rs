@@ -5,9 +5,10 @@ use candle_core::Module as _;
 use candle_core::Tensor;
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
+use tensor_kernels::ops;
 
 use crate::linear::{LayerNorm, Linear};
-use crate::{Error, Result, ops};
+use crate::{Error, Result};
 
 /// The sizes of one transformer block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -383,7 +384,7 @@ mod tests {
         }
     }
 
-    /// At sizes whose buffers go through [`crate::scratch`]: a block's second training step,
+    /// At sizes whose buffers go through [`tensor_kernels::scratch`]: a block's second training step,
     /// run after every pooled buffer was overwritten with NaN, gives the first step's output
     /// and parameter gradients bit for bit (every taken buffer is written before it is read);
     /// and an input that is not a variable gets no gradient while the parameters get the same
@@ -430,7 +431,7 @@ mod tests {
                 g1.get(&x).is_none() && g1.get(&ctx).is_none(),
                 "inputs got gradients"
             );
-            crate::scratch::poison();
+            tensor_kernels::scratch::poison();
             let (y2, g2) = step(&x, &ctx);
             assert!(
                 y1.iter().all(|v| v.is_finite()),

@@ -23,45 +23,34 @@
 //! [`KeyValueForm::PaperTiled`] (see [`CacaConfig::paper_literal`]); the tests show its
 //! attention is exactly uniform while the default's is not.
 //!
-//! # Gradients
-//! candle 0.11's `candle_nn::LayerNorm` and `softmax_last_dim` have no backward pass. This crate
-//! never uses them: [`ops`] has a layer norm, a softmax and a bias + ReLU as custom ops with
-//! their own backward (one pass per tensor each way), checked against finite differences and
-//! candle's composite ops in the tests, and every module is tested for a non-zero gradient on
-//! every variable.
-//!
-//! # Speed
-//! Training runs on the CPU, so the blocks avoid what candle makes slow there: each pre-norm
-//! block ([`SelfAttentionBlock`], [`CrossAttentionBlock`]) is one graph node
-//! ([`ops::transformer_block`]; candle's backprop otherwise zeroes and adds a gradient tensor
-//! for every input of every op), attention is fused per sample with heads as strided views,
-//! and every product goes through [`gemm`] (into the op's own buffers: a packed AVX2 kernel
-//! of this crate for pooled `f32` products, faer otherwise). The composite
-//! ops stay as the blocks' reference in the tests (same output and gradients to 1e-10).
+//! # Gradients and speed
+//! The modules run on [`tensor_kernels`]' custom ops, which have their own backward passes
+//! (candle 0.11's `candle_nn::LayerNorm` and `softmax_last_dim` have none; they are never used):
+//! a [`Linear`] is one [`tensor_kernels::ops::dense`] node, a [`LayerNorm`] one [`tensor_kernels::ops::layer_norm`], and each
+//! pre-norm block ([`SelfAttentionBlock`], [`CrossAttentionBlock`]) is one
+//! [`tensor_kernels::ops::transformer_block`] node (candle's backprop otherwise zeroes and adds a gradient
+//! tensor for every input of every op). The composite modules stay as the blocks' reference in
+//! the tests (same output and gradients to 1e-10), and every module is tested for a non-zero
+//! gradient on every variable.
 //!
 //! # What this crate does not do
 //! No backbone, no steering head of its own (the selection branches are heads), no training
 //! loop, no checkpoints and no IO: it builds modules from a `candle_nn::VarBuilder` whose
-//! `vb.pp(…)` scopes are the checkpoint names, and runs them. It knows no dataset types.
+//! `vb.pp(…)` scopes are the checkpoint names, and runs them. It knows no dataset types. It has
+//! no kernels of its own: every op it runs (and the scratch pool) is `tensor-kernels`'.
 //!
 //! # Other devices
-//! The custom ops have CPU kernels only. On any other device (CUDA, Metal) every op falls back
-//! to [`ops::fallback`]: the same maths composed from plain candle tensor ops (matmul,
-//! broadcast ops, exp, max/sum/mean, sqrt, ReLU), which candle differentiates itself — never
-//! candle_nn's softmax or layer norm, which would drop the gradients. A module built from a
+//! The ops have CPU kernels only; on any other device (CUDA, Metal) each falls back to the
+//! same maths from plain candle tensor ops ([`tensor_kernels::ops::fallback`]), so a module built from a
 //! `VarBuilder` on a device runs there. The fallbacks are tested on the CPU by forcing them
-//! ([`ops::fallback::with_composite_ops`]): every op and every module gives the fused kernels'
-//! outputs and gradients. They have not been run or measured on a GPU here.
+//! ([`tensor_kernels::ops::fallback::with_composite_ops`]): every module gives the fused kernels' outputs and
+//! gradients. They have not been run or measured on a GPU here.
 
 mod attention;
 mod caca;
 mod error;
-pub mod gemm;
 pub mod instruction;
 mod linear;
-pub mod ops;
-mod packed;
-pub mod scratch;
 mod selection;
 mod self_attention;
 

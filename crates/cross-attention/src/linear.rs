@@ -3,9 +3,9 @@
 use candle_core::{Module, Tensor};
 use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
+use tensor_kernels::ops;
 
 use crate::Result;
-use crate::ops;
 
 /// A fully connected layer `y = x Wᵀ + b` over the last dimension.
 ///

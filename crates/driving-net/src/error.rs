@@ -11,6 +11,9 @@ pub enum Error {
     /// A conditioning module failed.
     #[error(transparent)]
     Conditioning(#[from] cross_attention::Error),
+    /// A convolution could not be built or applied.
+    #[error(transparent)]
+    Kernel(#[from] tensor_kernels::Error),
     /// A configuration that cannot be built (sizes that do not divide, empty layers, …).
     #[error("invalid configuration: {0}")]
     Config(String),

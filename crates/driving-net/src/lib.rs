@@ -12,8 +12,9 @@
 //! * [`Trainer`]: AdamW, learning-rate schedules, seeded shuffling, per-sample loss weights,
 //!   validation every epoch, the best checkpoint kept, exact resume after interruption; progress
 //!   as [`Event`]s through a callback (the library never prints).
-//! * Speed: convolutions run through an im2col + gemm custom op with its own backward
-//!   ([`conv`]); layer norm, softmax and bias + ReLU are fused custom ops from `cross-attention`.
+//! * Speed: convolutions run through an im2col + gemm custom op with its own backward, and
+//!   PilotNet's five as one fused stack op ([`tensor_kernels::conv`]); dense layers, layer norm,
+//!   softmax and the transformer blocks are fused custom ops of `tensor-kernels` too.
 //! * Devices: [`Model::new_on`], [`Model::load_on`], [`Trainer::new_on`] and
 //!   [`Trainer::resume_on`] put the network (and training) on a given `candle_core::Device`;
 //!   the plain constructors keep the CPU.
@@ -26,14 +27,16 @@
 //! It knows no LiDAR, no dataset files and no image formats: samples come through the
 //! [`SampleSource`] trait as ready-made pixels and labels, and the only file format is
 //! safetensors. It has no pretrained weights (the TransFuser streams are trained from scratch,
-//! without batch norm).
+//! without batch norm). Its one kernel is the AdamW update: the convolutions, the dense layers
+//! and the blocks run on `tensor-kernels`.
 //!
 //! # Other devices
-//! The custom ops (the convolution and its fused stack, the `cross-attention` ops, the AdamW
+//! The custom ops (the convolution and its fused stack, the ops of the blocks, the AdamW
 //! update) have CPU kernels only. On any other device each falls back to a composite of plain
-//! candle tensor ops computing the same thing — [`conv::conv2d_nhwc_composite`] (padding, one
-//! `index_select` as im2col, one matmul), [`conv::conv_relu_stack_composite`], the
-//! [`fallback`] functions of `cross-attention` (softmax as `exp(z − max) / Σ`, layer norm from
+//! candle tensor ops computing the same thing — [`tensor_kernels::conv::conv2d_nhwc_composite`]
+//! (padding, one `index_select` as im2col, one matmul),
+//! [`tensor_kernels::conv::conv_relu_stack_composite`], the [`fallback`] functions of
+//! `tensor-kernels` (softmax as `exp(z − max) / Σ`, layer norm from
 //! mean and variance, never candle_nn's gradient-dropping ones), and AdamW in tensor ops with its
 //! moments on the device — whose backward is candle's own and which candle's CUDA backend (the
 //! `cuda` feature forwards to it) and Metal backend implement. The fallbacks are tested on the
@@ -42,7 +45,6 @@
 //! measured on a GPU here: their speed and memory there are unknown.
 
 pub mod checkpoint;
-pub mod conv;
 mod error;
 mod image;
 mod model;
@@ -71,4 +73,4 @@ pub use transfuser::{LatentTransFuser, TransFuserConfig};
 /// with that feature); re-exported so that callers need no direct candle dependency.
 pub use candle_core::Device;
 pub use cross_attention::KeyValueForm;
-pub use cross_attention::ops::fallback;
+pub use tensor_kernels::ops::fallback;

@@ -1,7 +1,7 @@
 //! AdamW with exportable state, updating each variable in place in one pass.
 //!
 //! On the CPU the update is one in-place custom op per variable over host buffers. Off the CPU
-//! (or inside [`cross_attention::ops::fallback::with_composite_ops`]) it is composed from
+//! (or inside [`tensor_kernels::ops::fallback::with_composite_ops`]) it is composed from
 //! tensor ops on the variable's device, with the moments kept there as tensors; the moments
 //! move between the two forms on the first step that needs the other one.
 
@@ -10,9 +10,9 @@ use std::sync::Mutex;
 
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Tensor, Var};
-use cross_attention::ops::fallback;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use tensor_kernels::ops::fallback;
 
 use crate::{Error, Result};
 
@@ -231,7 +231,7 @@ impl AdamW {
 
     /// One update with learning rate `lr`; variables without a gradient are left alone. A
     /// variable on the CPU is updated by the in-place kernel, one elsewhere (or any inside
-    /// [`cross_attention::ops::fallback::with_composite_ops`]) by the composite tensor ops.
+    /// [`tensor_kernels::ops::fallback::with_composite_ops`]) by the composite tensor ops.
     ///
     /// # Errors
     /// On a non-f32 variable or gradient on the CPU, or a failing tensor op.

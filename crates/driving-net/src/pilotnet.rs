@@ -3,8 +3,8 @@
 use candle_core::Tensor;
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
+use tensor_kernels::conv::{Conv2d, ConvGeometry, conv_relu_stack};
 
-use crate::conv::{Conv2d, ConvGeometry, conv_relu_stack};
 use crate::image::ImageShape;
 use crate::{Error, Result};
 

@@ -6,8 +6,8 @@ use candle_core::{Device, Module, Tensor};
 use candle_nn::VarBuilder;
 use cross_attention::{BlockConfig, LayerNorm, Linear, SelfAttentionBlock};
 use serde::{Deserialize, Serialize};
+use tensor_kernels::conv::{Conv2d, ConvGeometry};
 
-use crate::conv::{Conv2d, ConvGeometry};
 use crate::image::ImageShape;
 use crate::{Error, Result};
 

@@ -1,6 +1,6 @@
 //! Shared helpers.
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{DType, Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 
@@ -35,23 +35,6 @@ pub fn weighted_sum(y: &Tensor, seed: u64) -> Tensor {
     (y * w).unwrap().sum_all().unwrap()
 }
 
-/// Central finite differences of `f` with respect to every element of `x`.
-pub fn finite_difference(x: &Tensor, f: &dyn Fn(&Tensor) -> f64) -> Vec<f64> {
-    let base = flat(x);
-    let h = 1e-6;
-    (0..base.len())
-        .map(|i| {
-            let mut plus = base.clone();
-            plus[i] += h;
-            let mut minus = base.clone();
-            minus[i] -= h;
-            let p = Tensor::from_vec(plus, x.shape(), &Device::Cpu).unwrap();
-            let m = Tensor::from_vec(minus, x.shape(), &Device::Cpu).unwrap();
-            (f(&p) - f(&m)) / (2.0 * h)
-        })
-        .collect()
-}
-
 pub fn assert_close(a: &[f64], b: &[f64], tol: f64, what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
@@ -60,8 +43,4 @@ pub fn assert_close(a: &[f64], b: &[f64], tol: f64, what: &str) {
             "{what}[{i}]: {x} vs {y}"
         );
     }
-}
-
-pub fn grad(grads: &candle_core::backprop::GradStore, v: &Var) -> Vec<f64> {
-    flat(grads.get(v.as_tensor()).expect("gradient present"))
 }

@@ -3,7 +3,6 @@
 #![allow(clippy::unwrap_used, reason = "tests fail loudly on any error")]
 
 mod common;
-mod conv;
 mod fallback;
 mod nets;
 mod training;

@@ -1,5 +1,6 @@
-//! Shared plumbing for the CPU kernels of the custom ops: dtype dispatch, contiguous slices,
-//! deterministic parallel reductions.
+//! Shared plumbing for the CPU kernels of the custom ops (here and in [`crate::conv`]): dtype
+//! dispatch ([`dispatch_float!`](crate::dispatch_float)), contiguous slices ([`contiguous`]),
+//! deterministic parallel reductions ([`column_sums`]).
 
 use candle_core::{CpuStorage, Layout, WithDType, bail};
 use rayon::prelude::*;
@@ -108,7 +109,10 @@ pub(crate) fn add_in_place<T: WithDType>(y: &mut [T], x: &[T]) {
 }
 
 /// The contiguous slice of `storage` described by `layout`, or an error naming `op`.
-pub(crate) fn contiguous<'a, T: WithDType>(
+///
+/// # Errors
+/// When `storage` does not hold `T` or `layout` is not contiguous.
+pub fn contiguous<'a, T: WithDType>(
     op: &'static str,
     storage: &'a CpuStorage,
     layout: &Layout,
@@ -153,7 +157,10 @@ pub fn column_sums<T: WithDType>(m: &[T], cols: usize) -> Vec<T> {
     out
 }
 
-/// Dispatches `$body` over the float dtype of `$storage` with `$t` bound to `f32` or `f64`.
+/// Dispatches `$body` over the float dtype of `$storage` (a `candle_core::CpuStorage`) with `$t`
+/// bound to `f32` or `f64`; any other dtype returns (`bail!`) an error naming `$op` from the
+/// enclosing function, which returns a `candle_core::Result`.
+#[macro_export]
 macro_rules! dispatch_float {
     ($op:expr, $storage:expr, $t:ident => $body:expr) => {
         match $storage {
@@ -169,4 +176,4 @@ macro_rules! dispatch_float {
         }
     };
 }
-pub(crate) use dispatch_float;
+pub use crate::dispatch_float;

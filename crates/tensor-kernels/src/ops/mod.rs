@@ -12,7 +12,7 @@ mod bias_act;
 mod block;
 mod dense;
 pub mod fallback;
-mod kernel;
+pub mod kernel;
 mod layer_norm;
 mod softmax;
 

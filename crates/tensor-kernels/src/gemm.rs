@@ -1,6 +1,6 @@
 //! Matrix products written straight into caller-owned buffers.
 //!
-//! The custom ops (dense layers, attention, `driving-net`'s convolution) use this instead of
+//! The custom ops (dense layers, attention, the convolution of [`crate::conv`]) use this instead of
 //! candle's `matmul` inside their kernels: candle allocates and zeroes a new tensor per product
 //! and spreads every product over the thread pool, which inside a per-image or per-sample
 //! parallel task means nested scheduling, an extra copy of every result and an allocation per

@@ -1,8 +1,7 @@
 //! The im2col convolution op against finite differences and candle's own conv2d.
 
 use candle_core::{DType, Var};
-use driving_net::ParamStore;
-use driving_net::conv::{Conv2d, ConvGeometry, conv_relu_stack, conv2d_nhwc};
+use tensor_kernels::conv::{Conv2d, ConvGeometry, conv_relu_stack, conv2d_nhwc};
 
 use crate::common::*;
 
@@ -124,8 +123,7 @@ fn conv_rejects_bad_shapes() {
 /// gradients of the input and every parameter; an NCHW-permuted (strided) input.
 #[test]
 fn conv_stack_matches_the_chained_layers() {
-    let store = ParamStore::new(3);
-    let vb = store.var_builder();
+    let (vm, vb) = var_store(DType::F32);
     let g = |kernel, stride| ConvGeometry {
         kernel,
         stride,
@@ -136,6 +134,10 @@ fn conv_stack_matches_the_chained_layers() {
         Conv2d::new(6, 8, g(3, 2), vb.pp("c1")).unwrap(),
         Conv2d::new(8, 5, g(3, 1), vb.pp("c2")).unwrap(),
     ];
+    let vars: Vec<_> = seeded_vars(&vm, 3)
+        .into_iter()
+        .filter(|(name, _)| name.starts_with('c'))
+        .collect();
     let xv = Var::from_tensor(&random(&[2, 3, 41, 47], 60, DType::F32)).unwrap();
     let x = xv.permute((0, 2, 3, 1)).unwrap();
     let stacked = conv_relu_stack(&x, &layers).unwrap();
@@ -148,12 +150,6 @@ fn conv_stack_matches_the_chained_layers() {
     let ga = weighted_sum(&stacked, 61).backward().unwrap();
     let gb = weighted_sum(&chained, 61).backward().unwrap();
     assert_close(&grad(&ga, &xv), &grad(&gb, &xv), 1e-5, "dx");
-    let vars: Vec<_> = store
-        .vars()
-        .unwrap()
-        .into_iter()
-        .filter(|(name, _)| name.starts_with('c'))
-        .collect();
     assert_eq!(vars.len(), 6);
     for (name, v) in &vars {
         assert_close(&grad(&ga, v), &grad(&gb, v), 1e-5, name);

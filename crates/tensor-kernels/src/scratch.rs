@@ -6,7 +6,7 @@
 //! `clear_page` alone — and a buffer freed on one thread is not reused by an allocation on
 //! another. The kernels that own such buffers for the length of a step (a layer stack's kept
 //! activations, gradients handed between layers, packed inputs) give them back here when done
-//! and take them from here on the next step (`driving-net`'s convolution stack: PilotNet's
+//! and take them from here on the next step (the convolution stack of [`crate::conv`]: PilotNet's
 //! forward 44–51 → 39–43 ms, medians of 20 steps in 3 interleaved runs). The transformer
 //! blocks take their kept activations and backward temporaries from here too, and the dense
 //! layers and attention kernels their outputs (with products that overwrite instead of
@@ -88,9 +88,9 @@ pub fn give_storage(s: CpuStorage) {
 }
 
 /// Overwrites every pooled buffer with NaN: a test that runs a kernel after this fails if the
-/// kernel reads a taken buffer before writing it.
-#[cfg(test)]
-pub(crate) fn poison() {
+/// kernel reads a taken buffer before writing it. (Public for the tests of the crates whose
+/// modules run the kernels; harmless elsewhere, since a taken buffer's contents are unspecified.)
+pub fn poison() {
     if let Ok(mut pool) = POOL.lock() {
         for s in pool.iter_mut() {
             match s {

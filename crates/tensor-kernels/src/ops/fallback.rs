@@ -1,10 +1,10 @@
 //! Device-generic fallbacks of the custom ops, and the switch that forces them on the CPU.
 //!
-//! The custom ops of [`crate::ops`] (and `driving-net`'s convolution and AdamW update) have
-//! CPU kernels only. Each public function that applies one first asks [`use_fused`] about its
-//! input's device: the fused kernel runs **iff the device is the CPU and the composite path is
-//! not forced on this thread**; otherwise the function of the same name in this module runs
-//! instead. These are composed from plain candle tensor ops (matmul, broadcast add/mul/div, exp,
+//! The custom ops of [`crate::ops`] (and the convolutions of [`crate::conv`], and
+//! `driving-net`'s AdamW update) have CPU kernels only. Each public function that applies one
+//! first asks [`use_fused`] about its input's device: the fused kernel runs **iff the device is
+//! the CPU and the composite path is not forced on this thread**; otherwise the function of the
+//! same name in this module (for a convolution, its `*_composite` twin) runs instead. These are composed from plain candle tensor ops (matmul, broadcast add/mul/div, exp,
 //! max/sum/mean over the last dimension, sqrt, ReLU, reshape, transpose), which candle
 //! implements on each of its backends and differentiates itself, so a network on a CUDA or
 //! Metal device computes the same maths as on the CPU (never run on a GPU here).
