@@ -19,7 +19,9 @@ pub enum DeskewMode {
     /// No compensation (KITTI odometry scans are already compensated).
     Off,
     /// Per-point times from the scan (`time_offset_s`), or from the azimuth when a scan has
-    /// none (a spinning sensor turning clockwise seen from above, as Velodynes do).
+    /// none (a spinning sensor turning clockwise seen from above, as Velodynes do). A scan with
+    /// neither per-point times nor a timestamp is left as it is: the time since the previous
+    /// sweep is unknown (keyframes are several sweeps apart), as KISS-ICP does without times.
     Auto {
         /// Duration of one sweep in seconds, for azimuth-derived times (0.1 s at 10 Hz).
         sweep_period_s: f64,

@@ -233,6 +233,12 @@ impl Odometry {
         let points = match self.config.deskew {
             DeskewMode::Off => points,
             _ if self.frames < 2 => points,
+            // Neither per-point times nor a scan time: the times within the sweep (from the
+            // azimuth) and the time since the last sweep (one sweep period) would both be
+            // guesses, and the second is wrong by the stride for keyframes (2 Hz nuScenes
+            // keyframes exported to PCD): a whole 0.5 s step was smeared over one sweep.
+            // KISS-ICP deskews only scans with times, too.
+            DeskewMode::Auto { .. } if interval_s.is_none() && scan.time_offset_s().is_none() => points,
             DeskewMode::Auto { sweep_period_s } => {
                 let times: Vec<f64> = match scan.time_offset_s() {
                     Some(t) => t.iter().map(|&v| f64::from(v)).collect(),

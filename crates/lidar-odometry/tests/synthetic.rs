@@ -233,3 +233,55 @@ fn the_loam_feature_variant_tracks_the_curved_sequence() {
         worst.1
     );
 }
+
+/// The per-step yaw errors (degrees) of a drive along `start · step^k`. The scans carry no
+/// per-point times, and a timestamp `k · stamp_interval_s` where that is given.
+fn per_step_yaw_errors_deg(
+    start: Pose,
+    step: Pose,
+    sweeps: usize,
+    stamp_interval_s: Option<f64>,
+) -> Vec<f64> {
+    let cfg = OdometryConfig::default();
+    assert!(matches!(cfg.deskew, lidar_odometry::DeskewMode::Auto { .. }));
+    let mut odom = Odometry::new(cfg).unwrap();
+    let world = street();
+    let mut truth = Pose::identity();
+    let mut last: Option<Pose> = None;
+    let mut errors = Vec::new();
+    for k in 0..sweeps {
+        let stamp =
+            stamp_interval_s.map(|dt| spatial::Timestamp::try_from_secs_f64(10.0 + dt * k as f64).unwrap());
+        let sweep = scan(&world, &(start * truth), 32, 1024).with_timestamp(stamp);
+        let pose = odom.register(&sweep).first_from_sensor;
+        if let Some(prev) = last {
+            let est = prev.inverse() * pose;
+            errors.push((est.rotation.euler_angles().2 - step.rotation.euler_angles().2).to_degrees());
+        }
+        last = Some(pose);
+        truth *= step;
+    }
+    errors
+}
+
+#[test]
+fn keyframes_without_times_are_not_deskewed_with_a_guessed_interval() {
+    // 2 Hz keyframes in a left turn: 3.5 m and 1.5° per step, ray-cast without motion
+    // distortion and with no time at all, so the time since the last sweep is unknown.
+    let start = Pose::translation(-20.0, -3.0, 0.0);
+    let yaw = 1.5_f64.to_radians();
+    let step = Pose::from_parts(
+        Translation3::new(3.5 * (yaw / 2.0).cos(), 3.5 * (yaw / 2.0).sin(), 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+    );
+    let worst = |e: &[f64]| e.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    let timeless = per_step_yaw_errors_deg(start, step, 10, None);
+    assert!(worst(&timeless) < 0.05, "per-step yaw errors {timeless:.3?} deg");
+    // What assuming one sweep period (0.1 s) between them did: the whole step smeared over the
+    // sweep by the deskew.
+    let as_if_10hz = per_step_yaw_errors_deg(start, step, 10, Some(0.1));
+    assert!(
+        worst(&as_if_10hz) > 0.2,
+        "per-step yaw errors {as_if_10hz:.3?} deg"
+    );
+}
