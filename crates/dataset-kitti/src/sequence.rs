@@ -3,7 +3,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use dataset::LidarScan;
+use dataset::{LidarScan, NumberedFileError};
 use spatial::{Timestamp, Trajectory};
 
 use crate::{KittiCalib, KittiError, parse_calib, parse_velodyne_bin};
@@ -46,31 +46,18 @@ fn list_scans(velodyne: &Path) -> Result<Vec<PathBuf>, KittiError> {
         path: velodyne.to_owned(),
         cause: source,
     };
-    let mut numbered: Vec<(usize, PathBuf)> = Vec::new();
+    let mut paths = Vec::new();
     for entry in fs::read_dir(velodyne).map_err(io)? {
-        let path = entry.map_err(io)?.path();
-        if path.extension().and_then(|e| e.to_str()) != Some("bin") {
-            continue;
-        }
-        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("");
-        let index = (!stem.is_empty() && stem.bytes().all(|b| b.is_ascii_digit()))
-            .then(|| stem.parse::<usize>().ok())
-            .flatten();
-        match index {
-            Some(i) => numbered.push((i, path)),
-            None => return Err(KittiError::ScanName { path }),
-        }
+        paths.push(entry.map_err(io)?.path());
     }
-    numbered.sort();
+    let numbered = dataset::numbered_files(paths, "bin").map_err(|e| match e {
+        NumberedFileError::Name { path } => KittiError::ScanName { path },
+        NumberedFileError::Duplicate { first, second } => KittiError::DuplicateScan { first, second },
+    })?;
     let mut out: Vec<PathBuf> = Vec::with_capacity(numbered.len());
     for (expected, (index, path)) in numbered.into_iter().enumerate() {
-        if index < expected {
-            return Err(KittiError::DuplicateScan {
-                first: out[index].clone(),
-                second: path,
-            });
-        }
-        if index > expected {
+        // Sorted and without duplicates: the first number off its position shows a gap.
+        if u64::try_from(expected).ok() != Some(index) {
             return Err(KittiError::MissingScan {
                 dir: velodyne.to_owned(),
                 index: expected,

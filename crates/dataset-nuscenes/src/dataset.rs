@@ -229,4 +229,13 @@ impl DrivingDataset for NuscenesDataset {
     fn frame_without_camera(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {
         Ok(self.load(scene, index, false)?)
     }
+
+    /// LIDAR_TOP, a 32-beam Velodyne, spins at 20 Hz (nuScenes' sensor setup): a sweep lasts
+    /// 0.05 s, half the 10 Hz sweep odometry otherwise assumes (which deskewed it twice over).
+    fn lidar_sweep_period_s(&self) -> Option<f64> {
+        Some(LIDAR_TOP_SWEEP_PERIOD_S)
+    }
 }
+
+/// The duration of one LIDAR_TOP sweep, seconds (20 Hz).
+pub const LIDAR_TOP_SWEEP_PERIOD_S: f64 = 0.05;

@@ -3,6 +3,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use dataset::NumberedFileError;
 use spatial::AxisConvention;
 
 use crate::{PcdCloud, PcdError, parse_pcd};
@@ -28,28 +29,14 @@ impl PcdDir {
             path: dir.to_owned(),
             cause: source,
         };
-        let mut files = Vec::new();
+        let mut paths = Vec::new();
         for entry in fs::read_dir(dir).map_err(io)? {
-            let path = entry.map_err(io)?.path();
-            if path.extension().and_then(|e| e.to_str()) != Some("pcd") {
-                continue;
-            }
-            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("");
-            let number = (!stem.is_empty() && stem.bytes().all(|b| b.is_ascii_digit()))
-                .then(|| stem.parse::<u64>().ok())
-                .flatten();
-            match number {
-                Some(n) => files.push((n, path)),
-                None => return Err(PcdError::FileName { path }),
-            }
+            paths.push(entry.map_err(io)?.path());
         }
-        files.sort();
-        if let Some(w) = files.windows(2).find(|w| w[0].0 == w[1].0) {
-            return Err(PcdError::DuplicateNumber {
-                first: w[0].1.clone(),
-                second: w[1].1.clone(),
-            });
-        }
+        let files = dataset::numbered_files(paths, "pcd").map_err(|e| match e {
+            NumberedFileError::Name { path } => PcdError::FileName { path },
+            NumberedFileError::Duplicate { first, second } => PcdError::DuplicateNumber { first, second },
+        })?;
         Ok(Self {
             dir: dir.to_owned(),
             files,

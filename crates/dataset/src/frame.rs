@@ -136,6 +136,13 @@ pub trait DrivingDataset {
         frame.camera = None;
         Ok(frame)
     }
+
+    /// The duration of one LiDAR sweep, seconds, where the dataset's sensor fixes it (nuScenes'
+    /// LIDAR_TOP spins at 20 Hz: 0.05 s). Odometry deskews a sweep without per-point times
+    /// over it. `None` (the default): not known here; the odometry's setting applies.
+    fn lidar_sweep_period_s(&self) -> Option<f64> {
+        None
+    }
 }
 
 #[cfg(test)]

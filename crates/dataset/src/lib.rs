@@ -1,6 +1,7 @@
 //! The types every dataset adapter emits: [`LidarScan`] (consumed by LiDAR odometry), the
 //! common driving [`Frame`] (camera, LiDAR, measured steering, instruction, ground truth), the
-//! high-level [`Instruction`] and the [`DrivingDataset`] trait.
+//! high-level [`Instruction`], the [`DrivingDataset`] trait and the naming rule of folders of
+//! numbered files ([`numbered_files`]).
 //!
 //! What it does: [`LidarScan`] holds one sweep's points in the **sensor frame** (metres, `f32`),
 //! the optional per-point columns (intensity, ring, time offset) and the axis convention of the
@@ -12,8 +13,10 @@
 
 mod frame;
 mod instruction;
+mod numbered;
 mod scan;
 
 pub use frame::{BoxError, CameraImage, DrivingDataset, Frame, Instruction, SceneInfo};
 pub use instruction::{FutureInstruction, InstructionError, InstructionRule};
+pub use numbered::{NumberedFileError, numbered_files};
 pub use scan::{Column, LidarScan, ScanError};
