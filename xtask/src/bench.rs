@@ -79,6 +79,11 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
         flag(args, "--data").map_or_else(|| root.join("../shared/data/kitti-00-first41"), PathBuf::from);
     let reps: usize = flag(args, "--reps").map_or(Ok(3), str::parse).context("--reps")?;
     let from = flag(args, "--from").unwrap_or("15");
+    // `--every 5`: 10 Hz scans subsampled to 2 Hz keyframes, metre-scale steps.
+    let every = flag(args, "--every").unwrap_or("1");
+    if !every.parse::<u64>().is_ok_and(|n| n > 0) {
+        bail!("--every must be a positive integer, got {every}");
+    }
     if !data.join("velodyne").is_dir() {
         bail!("{}: not a KITTI sequence folder (no velodyne/)", data.display());
     }
@@ -113,7 +118,8 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
                 .arg("--out")
                 .arg(&poses)
                 .arg("--stats")
-                .arg(&stats);
+                .arg(&stats)
+                .args(["--every", every]);
             cmd.args([
                 "--kitti-vertical-correction",
                 if correction { "on" } else { "off" },
@@ -134,6 +140,7 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
                 .arg(&lstats)
                 .arg("--config")
                 .arg(&loam_cfg)
+                .args(["--every", every])
                 .args([
                     "--kitti-vertical-correction",
                     if correction { "on" } else { "off" },
@@ -155,6 +162,8 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
                     "off",
                     "--kitti-correction",
                     if correction { "on" } else { "off" },
+                    "--every",
+                    every,
                 ]))?;
             kiss.times_ms.push(num(&read_json(&kstats)?, "median_time_ms")?);
             if rep == 0 {
@@ -166,7 +175,7 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
                         .arg(&gt)
                         .arg("--calib")
                         .arg(&calib)
-                        .args(["--from", from])
+                        .args(["--from", from, "--every", every])
                         .output()
                         .context("ssil odometry-eval")?;
                     if !o.status.success() {
@@ -180,7 +189,7 @@ fn odometry(root: &Path, args: &[String]) -> anyhow::Result<()> {
     }
 
     let mut table = format!(
-        "LiDAR odometry on {} ({} reps, 2 threads each; deskew off on both sides: KITTI scans are motion-compensated)\n\
+        "LiDAR odometry on {} (scan stride {every}; {} reps, 2 threads each; deskew off on both sides: KITTI scans are motion-compensated)\n\
          accuracy against ground truth in the velodyne frame (Tr), from frame {from} on\n\
          the 0.205° vertical correction is both sides' KITTI default (KISS-ICP's KITTI loader applies it; so does \
          `ssil odometry --dataset kitti`); raw scans shown for reference\n\n\

@@ -21,9 +21,10 @@ tasks:
                         synthetic world (default preset quick, about 20 min on 2 cores); stages are
                         cached and resumable; report in target/ssil/<preset>/report.md
   realdata [DIR]        check the readers and labellers on real recordings (default ../shared/data)
-  bench odometry --peer kiss-icp [--data DIR] [--reps N]
+  bench odometry --peer kiss-icp [--data DIR] [--reps N] [--every N]
                         our LiDAR odometry against KISS-ICP (PyPI, venv under target/) on the
-                        same KITTI scans, 2 threads each: median time per scan, ratio, accuracy
+                        same KITTI scans, 2 threads each: median time per scan, ratio, accuracy;
+                        --every 5 registers every 5th scan only (2 Hz keyframes)
   bench net --peer torch [--rounds N]
                         our candle training steps against PyTorch on the CPU (venv under
                         target/, about 5 GB), 2 threads each, N interleaved rounds (default

@@ -66,6 +66,18 @@ pub struct OdometryArgs {
     /// Use only the first N scans.
     #[arg(long)]
     pub max_scans: Option<usize>,
+    /// Register only every N-th scan (0, N, 2N, … of the first `--max-scans`): 10 Hz sweeps
+    /// subsampled to keyframes, e.g. `--every 5` for 2 Hz. The outputs hold those scans only.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
+    /// Multi-scene datasets with ground truth (synthetic, mcap, nuscenes): also write the
+    /// ground-truth `first_from_sensor` of the registered scans (same axes and format as `--out`).
+    #[arg(long)]
+    pub truth_out: Option<PathBuf>,
+    /// Also write each registered scan to DIR/NNNNNN.bin as float32 `x, y, z, time_offset_s`
+    /// (sensor axes; the time is 0 where the scan has none), for running a peer on the same points.
+    #[arg(long)]
+    pub scans_out: Option<PathBuf>,
 }
 
 /// Settings file: a preset and overrides.
@@ -93,8 +105,13 @@ pub struct ConfigFile {
     sweep_period_s: Option<f64>,
 }
 
-/// Resolves the configuration: preset, then the dataset's default deskew, then the file.
-pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Result<OdometryConfig> {
+/// Resolves the configuration: preset, then the dataset's default deskew (off for KITTI; over
+/// `dataset_sweep_period_s` where the dataset knows its sweep, else 0.1 s), then the file.
+pub fn resolve_config(
+    file: Option<&Path>,
+    dataset: ScanDataset,
+    dataset_sweep_period_s: Option<f64>,
+) -> anyhow::Result<OdometryConfig> {
     let parsed: ConfigFile = match file {
         Some(path) => toml::from_str(&read_text(path)?)
             .with_context(|| format!("{}: invalid odometry settings", path.display()))?,
@@ -141,7 +158,7 @@ pub fn resolve_config(file: Option<&Path>, dataset: ScanDataset) -> anyhow::Resu
         coarse_stage,
         forward_search_m
     );
-    let period = parsed.sweep_period_s.unwrap_or(0.1);
+    let period = parsed.sweep_period_s.or(dataset_sweep_period_s).unwrap_or(0.1);
     match parsed.deskew.as_deref() {
         None => {
             if let DeskewMode::Auto { sweep_period_s } = &mut cfg.deskew {
@@ -220,6 +237,35 @@ impl Source {
     }
 }
 
+impl Source {
+    /// The ground-truth `world_from_sensor` of sweep `i` (sensor axes), where the dataset has one.
+    fn truth(&self, i: usize) -> anyhow::Result<Option<Pose>> {
+        let Self::Driving(ds, scene) = self else {
+            bail!("--truth-out needs a multi-scene dataset (synthetic, mcap, nuscenes, a2d2)");
+        };
+        let frame = ds
+            .frame_without_camera(*scene, i)
+            .map_err(|e| anyhow::anyhow!("scene {scene}, frame {i}: {e}"))?;
+        Ok(match (frame.world_from_vehicle, frame.vehicle_from_lidar) {
+            (Some(w), Some(v)) => Some(w * v),
+            _ => None,
+        })
+    }
+}
+
+/// One sweep as float32 `x, y, z, time_offset_s` per point, little-endian.
+fn write_scan_bin(path: &Path, scan: &LidarScan) -> anyhow::Result<()> {
+    let times = scan.time_offset_s();
+    let mut bytes = Vec::with_capacity(16 * scan.len());
+    for (j, p) in scan.points_m().iter().enumerate() {
+        let t = times.map_or(0.0, |t| t[j]);
+        for v in [p[0], p[1], p[2], t] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    write_atomic(path, &bytes)
+}
+
 #[derive(Debug, Serialize)]
 struct FrameStats {
     index: usize,
@@ -264,19 +310,41 @@ fn median(v: &[f64]) -> f64 {
 
 /// Runs `ssil odometry`.
 pub fn run(args: &OdometryArgs) -> anyhow::Result<()> {
-    let cfg = resolve_config(args.config.as_deref(), args.dataset)?;
     let source = Source::open(args)?;
+    let sweep = match &source {
+        Source::Driving(ds, _) => ds.lidar_sweep_period_s(),
+        Source::Kitti(..) | Source::Pcd(_) => None,
+    };
+    let cfg = resolve_config(args.config.as_deref(), args.dataset, sweep)?;
     let n = args.max_scans.map_or(source.len(), |m| m.min(source.len()));
     if n == 0 {
         bail!("{}: no scans", args.root.display());
     }
     let mut odom = Odometry::new(cfg.clone())?;
-    let bar = progress_bar(n, "scans", "odometry".to_owned());
-    let mut poses: Vec<Pose> = Vec::with_capacity(n);
-    let mut stamps: Vec<Option<Timestamp>> = Vec::with_capacity(n);
-    let mut frames = Vec::with_capacity(n);
-    for i in 0..n {
+    let every = usize::try_from(args.every).unwrap_or(usize::MAX);
+    let used: Vec<usize> = (0..n).step_by(every).collect();
+    let bar = progress_bar(used.len(), "scans", "odometry".to_owned());
+    let mut poses: Vec<Pose> = Vec::with_capacity(used.len());
+    let mut truth: Vec<Pose> = Vec::with_capacity(used.len());
+    let mut stamps: Vec<Option<Timestamp>> = Vec::with_capacity(used.len());
+    let mut frames = Vec::with_capacity(used.len());
+    if let Some(dir) = &args.scans_out {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    for &i in &used {
         let (scan, dropped) = source.read(i)?;
+        if args.truth_out.is_some() {
+            // Checked before registering: a scan without truth fails the run at once.
+            truth.push(source.truth(i)?.with_context(|| {
+                format!(
+                    "--truth-out: {} has no ground-truth pose for scan {i}",
+                    args.root.display()
+                )
+            })?);
+        }
+        if let Some(dir) = &args.scans_out {
+            write_scan_bin(&dir.join(format!("{:06}.bin", poses.len())), &scan)?;
+        }
         let t0 = Instant::now();
         let r: FrameResult = odom.register(&scan);
         let time_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -306,24 +374,34 @@ pub fn run(args: &OdometryArgs) -> anyhow::Result<()> {
     }
     bar.finish_and_clear();
     let timestamps: Option<Vec<Timestamp>> = stamps.into_iter().collect();
-    let text = match args.format {
-        PoseFormat::Kitti => text::write_kitti_poses(&poses),
-        PoseFormat::Tum => {
-            let Some(ts) = timestamps.clone() else {
-                bail!(
-                    "--format tum needs a timestamp for every scan; {} has none",
-                    args.root.display()
-                );
-            };
-            text::write_tum(&Trajectory::new(poses.clone(), Some(ts)).context("scan times do not increase")?)
-        }
+    // --out and --truth-out in the format asked for.
+    let pose_text = |poses: &[Pose]| -> anyhow::Result<String> {
+        Ok(match args.format {
+            PoseFormat::Kitti => text::write_kitti_poses(poses),
+            PoseFormat::Tum => {
+                let Some(ts) = timestamps.clone() else {
+                    bail!(
+                        "--format tum needs a timestamp for every scan; {} has none",
+                        args.root.display()
+                    );
+                };
+                text::write_tum(
+                    &Trajectory::new(poses.to_vec(), Some(ts)).context("scan times do not increase")?,
+                )
+            }
+        })
     };
-    write_atomic(&args.out, text.as_bytes())?;
+    write_atomic(&args.out, pose_text(&poses)?.as_bytes())?;
+    if let (Some(path), Some(first)) = (&args.truth_out, truth.first()) {
+        let first_inv = first.inverse();
+        let rel: Vec<Pose> = truth.iter().map(|p| first_inv * p).collect();
+        write_atomic(path, pose_text(&rel)?.as_bytes())?;
+    }
     let times: Vec<f64> = frames.iter().skip(1).map(|f| f.time_ms).collect();
     let stats = Stats {
         dataset: format!("{:?}", args.dataset),
         root: args.root.display().to_string(),
-        scans: n,
+        scans: used.len(),
         residual: match cfg.residual {
             Residual::PointToPoint => "point-to-point",
             Residual::PointToPlane => "point-to-plane",
@@ -343,7 +421,8 @@ pub fn run(args: &OdometryArgs) -> anyhow::Result<()> {
     #[allow(clippy::print_stderr)]
     {
         eprintln!(
-            "odometry: {n} scans, median {:.1} ms/scan ({} threads, {}, deskew {}), {degenerate} degenerate; wrote {}",
+            "odometry: {} scans, median {:.1} ms/scan ({} threads, {}, deskew {}), {degenerate} degenerate; wrote {}",
+            used.len(),
             stats.median_time_ms,
             stats.threads,
             stats.residual,
@@ -379,6 +458,10 @@ pub struct EvalArgs {
     /// Temporal interval of the compared labels.
     #[arg(long, default_value_t = 1)]
     pub k: usize,
+    /// The estimate holds every N-th scan (`ssil odometry --every N`): compare it with reference
+    /// poses 0, N, 2N, …; `--from` still counts reference frames.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
 }
 
 /// Accuracy of an estimate against a reference, from frame `from` on.
@@ -423,6 +506,9 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalResult> {
         let traj = Trajectory::new(reference, None).context("reference poses")?;
         reference = traj.conjugate(&c.cam0_from_velo).poses().to_vec();
     }
+    let every = usize::try_from(args.every).unwrap_or(usize::MAX);
+    let reference: Vec<Pose> = reference.into_iter().step_by(every).collect();
+    let from = args.from.div_ceil(every);
     if est.len() != reference.len() {
         bail!(
             "{} has {} poses, {} has {}",
@@ -432,13 +518,13 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalResult> {
             reference.len()
         );
     }
-    if args.from + 2 > est.len() {
+    if from + 2 > est.len() {
         bail!("--from {} leaves fewer than 2 frames", args.from);
     }
     let vehicle = vehicle_from_flags(args.vehicle, None, None, None)?;
     evaluate_poses(
-        &est[args.from..],
-        &reference[args.from..],
+        &est[from..],
+        &reference[from..],
         args.frame.into(),
         &vehicle,
         args.k,
@@ -500,6 +586,30 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn a_datasets_sweep_period_sets_the_deskew_unless_the_file_does() {
+        let period = |c: &OdometryConfig| match c.deskew {
+            DeskewMode::Auto { sweep_period_s } => Some(sweep_period_s),
+            DeskewMode::Off => None,
+        };
+        let c = resolve_config(None, ScanDataset::Nuscenes, Some(0.05)).unwrap();
+        assert_eq!(period(&c), Some(0.05));
+        assert_eq!(
+            period(&resolve_config(None, ScanDataset::Mcap, None).unwrap()),
+            Some(0.1)
+        );
+        assert_eq!(
+            period(&resolve_config(None, ScanDataset::Kitti, None).unwrap()),
+            None
+        );
+        let file = std::env::temp_dir().join(format!("ssil-sweep-{}.toml", std::process::id()));
+        std::fs::write(&file, "sweep_period_s = 0.08\n").unwrap();
+        let c = resolve_config(Some(&file), ScanDataset::Nuscenes, Some(0.05));
+        std::fs::remove_file(&file).unwrap();
+        assert_eq!(period(&c.unwrap()), Some(0.08), "the user's setting wins");
+    }
 
     /// `n` poses whose every step is `step` (ISO axes: x forward, z up).
     fn chain(step: Pose, n: usize) -> Vec<Pose> {

@@ -4,8 +4,17 @@ use anyhow::Context as _;
 
 use crate::fsio::progress_bar;
 use dataset::DrivingDataset;
-use lidar_odometry::{Odometry, OdometryConfig};
+use lidar_odometry::{DeskewMode, Odometry, OdometryConfig};
 use spatial::{AxisConvention, Pose, Trajectory};
+
+/// `config` with the dataset's sweep period where it knows one and the odometry deskews.
+#[must_use]
+pub fn with_dataset_sweep(mut config: OdometryConfig, ds: &dyn DrivingDataset) -> OdometryConfig {
+    if let (DeskewMode::Auto { sweep_period_s }, Some(p)) = (&mut config.deskew, ds.lidar_sweep_period_s()) {
+        *sweep_period_s = p;
+    }
+    config
+}
 
 /// Odometry of one scene, with the measured values of the same frames.
 pub struct SceneOdometry {
@@ -23,11 +32,12 @@ pub struct SceneOdometry {
     pub degenerate: Vec<bool>,
 }
 
-/// Runs odometry over scene `scene` of `ds`, with a progress bar.
+/// Runs odometry over scene `scene` of `ds`, with a progress bar. A sweep period the dataset
+/// knows ([`DrivingDataset::lidar_sweep_period_s`]) replaces the configuration's.
 pub fn run(ds: &dyn DrivingDataset, scene: usize, config: OdometryConfig) -> anyhow::Result<SceneOdometry> {
     let info = ds.scenes().get(scene).context("no such scene")?;
     let n = info.frames;
-    let mut odom = Odometry::new(config)?;
+    let mut odom = Odometry::new(with_dataset_sweep(config, ds))?;
     let bar = progress_bar(n, "sweeps", format!("odometry {}", info.name));
     let (mut est, mut truth, mut stamps, mut measured, mut degenerate) =
         (vec![], vec![], vec![], vec![], vec![]);

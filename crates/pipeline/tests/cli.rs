@@ -399,6 +399,16 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
         );
     }
 
+    // A run directory moved elsewhere is still a cache: every stage is found there.
+    std::fs::rename(dir.0.join("fresh"), dir.0.join("moved")).unwrap();
+    let o = pipeline_run(&dir, "moved", &["--dry-run"]);
+    assert!(o.status.success(), "{}", err(&o));
+    let e_moved = err(&o);
+    assert!(
+        e_moved.contains("[cached] simulate/town01 ") && !e_moved.contains("[ stale]"),
+        "{e_moved}"
+    );
+
     // The report: the paper's tables, JSON with every model, the plots as PNG.
     let out = dir.0.join("run");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -527,6 +537,77 @@ fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     assert_eq!(std::fs::read_to_string(&poses).unwrap().lines().count(), 50);
     let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
     assert_eq!(stats["frames"].as_array().map(Vec::len), Some(50));
+    // Every 5th sweep (10 Hz to 2 Hz keyframes), with the ground truth of those sweeps and
+    // their points for a peer: 10 of each, 0.5 s apart, the truth starting at the identity.
+    let (keyframes, truth, scans) = (
+        dir.0.join("keyframes.txt"),
+        dir.0.join("truth.txt"),
+        dir.0.join("scans"),
+    );
+    let o = ssil(&[
+        "odometry",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bag),
+        "--out",
+        s(&keyframes),
+        "--format",
+        "tum",
+        "--every",
+        "5",
+        "--truth-out",
+        s(&truth),
+        "--scans-out",
+        s(&scans),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stamps: Vec<f64> = std::fs::read_to_string(&keyframes)
+        .unwrap()
+        .lines()
+        .map(|l| l.split_whitespace().next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(stamps.len(), 10);
+    assert!(
+        stamps.windows(2).all(|w| ((w[1] - w[0]) - 0.5).abs() < 1e-6),
+        "{stamps:?}"
+    );
+    let truth = std::fs::read_to_string(&truth).unwrap();
+    assert_eq!(truth.lines().count(), 10);
+    let first: Vec<f64> = truth
+        .lines()
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    // In the format of --out (TUM here): the keyframes' times, the identity first.
+    let identity = [stamps[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+    assert!(
+        first.len() == 8 && first.iter().zip(identity).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{first:?}"
+    );
+    let bins: Vec<_> = std::fs::read_dir(&scans)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(bins.len(), 10);
+    assert!(bins.iter().all(|b| {
+        let n = std::fs::metadata(b).unwrap().len();
+        n > 0 && n % 16 == 0
+    }));
+    let o = ssil(&[
+        "odometry",
+        "--dataset",
+        "mcap",
+        "--root",
+        s(&bag),
+        "--out",
+        s(&keyframes),
+        "--every",
+        "0",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "--every 0 is a usage error");
     let o = ssil(&[
         "odometry",
         "--dataset",

@@ -163,6 +163,7 @@ impl StageKind {
             ],
             Self::OpenLoop => &[
                 "crates/pipeline/src/pipeline/learn.rs",
+                "crates/pipeline/src/pipeline/predictions.rs",
                 "crates/pipeline/src/pipeline/samples.rs",
             ],
             Self::ClosedLoop => &[
@@ -414,6 +415,10 @@ mod tests {
             ("crates/driving-net/src/lib.rs", vec![Train, OpenLoop, ClosedLoop]),
             (
                 "crates/cross-attention/src/lib.rs",
+                vec![Train, OpenLoop, ClosedLoop],
+            ),
+            (
+                "crates/tensor-kernels/src/lib.rs",
                 vec![Train, OpenLoop, ClosedLoop],
             ),
             (

@@ -157,6 +157,11 @@ pub struct TrainSettings {
     /// drawn per sample and epoch from the seed).
     #[serde(default)]
     pub augment: bool,
+    /// Weight each training sample's loss by the inverse frequency of its instruction (CIL's
+    /// balanced commands), so that the few frames of a junction's turn count as much as the
+    /// many of lane following. The validation MSE stays unweighted.
+    #[serde(default)]
+    pub balance_instructions: bool,
     /// The seed of the networks' initialisation, sample order and augmentation (default: the
     /// run's `seed`, which also draws the data). Another value retrains the same data from
     /// another start: the spread of the scores over training seeds is the noise floor of a
@@ -387,6 +392,7 @@ impl PipelineConfig {
                     degenerate_weight: 1.0,
                     checkpoint_every_steps: 2,
                     augment: true,
+                    balance_instructions: false,
                     seed: None,
                 },
                 models: both(Pilotnet, Caca).to_vec(),
@@ -434,6 +440,7 @@ impl PipelineConfig {
                     degenerate_weight: 1.0,
                     checkpoint_every_steps: 25,
                     augment: true,
+                    balance_instructions: false,
                     seed: None,
                 },
                 models: [both(Pilotnet, Caca), both(Transfuser, Caca)].concat(),
@@ -494,6 +501,7 @@ impl PipelineConfig {
                         degenerate_weight: 1.0,
                         checkpoint_every_steps: 200,
                         augment: true,
+                        balance_instructions: false,
                         seed: None,
                     },
                     models,

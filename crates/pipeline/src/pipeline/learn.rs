@@ -16,6 +16,7 @@ use ackermann_geometry::{ViewOffset, view_label};
 
 use super::config::{ModelSpec, Predictor, Supervision, TrainSettings};
 use super::labels::Targets;
+use super::predictions::{self, Prediction};
 use super::samples::{ByteSamples, FrameTable, instruction_name};
 use super::stage::StageCtx;
 use crate::fsio::{progress_bar, write_atomic};
@@ -215,6 +216,25 @@ pub struct FineTune {
     pub trainable: Vec<String>,
 }
 
+/// Per instruction (follow, left, right, straight), from the sample `counts` of each, the loss
+/// weight factor `n / (c · n_i)` for `n` samples of `c` instructions present, `n_i` of
+/// instruction `i` (0 for an absent one): every present instruction's samples then sum to
+/// `n / c`, and the mean factor over the samples is 1 (`train.balance_instructions`).
+#[must_use]
+pub fn instruction_balance(counts: [usize; 4]) -> [f32; 4] {
+    let n: usize = counts.iter().sum();
+    let present = counts.iter().filter(|&&c| c > 0).count();
+    counts.map(|c| {
+        if c == 0 {
+            0.0
+        } else {
+            #[allow(clippy::cast_precision_loss, clippy::cast_possible_truncation)]
+            let f = (n as f64 / (present * c) as f64) as f32;
+            f
+        }
+    })
+}
+
 /// Trains `spec` on `drives` in the stage directory (from `fine_tune`'s weights when given); resumes an interrupted run of the same
 /// stage. Returns the summary and the files to keep (`model.safetensors`, `history.json`).
 ///
@@ -246,6 +266,8 @@ pub fn train(
         (Supervision::Sil, _) => (1, "ackermann_k1".to_owned()),
     };
     let (mut sums, mut counts) = ([0.0f64; 4], [0usize; 4]);
+    // The training samples, pushed once their weights are final.
+    let mut train_pending = Vec::new();
     for d in drives {
         // Validation stretches are cut over the recorded frames; an extra view shares its
         // recorded frame's split (and is left out when that is validation: a view of a
@@ -304,9 +326,19 @@ pub fn train(
                 let instruction = labels.instruction.min(3);
                 sums[instruction] += target;
                 counts[instruction] += 1;
-                train_set.push(&d.frames, i, labels)?;
+                train_pending.push((&d.frames, i, labels));
             }
         }
+    }
+    if settings.balance_instructions {
+        // `counts` holds each instruction's training samples (the views included).
+        let factors = instruction_balance(counts);
+        for p in &mut train_pending {
+            p.2.weight *= factors[p.2.instruction.min(3)];
+        }
+    }
+    for (frames, i, labels) in train_pending {
+        train_set.push(frames, i, labels)?;
     }
     if train_set.len() < settings.batch_size.min(2) {
         bail!("{}: only {} training samples", spec.name(), train_set.len());
@@ -552,7 +584,7 @@ pub fn open_loop(
                 .map(|p| f64::from(p) * policy.target_scale_rad),
         );
     }
-    let mut csv = String::from("frame,t_s,instruction,expert_sw_rad,predicted_sw_rad\n");
+    let mut rows = Vec::with_capacity(pred.len());
     let mut by_instr = [(0usize, 0f64); 4];
     let (mut se, mut se0, mut se_mean) = (0.0, 0.0, 0.0);
     for ((&i, l), p) in frames.iter().zip(set.labels()).zip(&pred) {
@@ -565,14 +597,17 @@ pub fn open_loop(
         slot.1 += (p - t).powi(2);
         #[allow(clippy::cast_precision_loss)]
         let t_s = test.index.frames[i].t_ns as f64 * 1e-9;
-        csv.push_str(&format!(
-            "{i},{t_s:.3},{},{t:.6},{p:.6}\n",
-            instruction_name(l.instruction)
-        ));
+        rows.push(Prediction {
+            frame: i,
+            t_s,
+            instruction: instruction_name(l.instruction).to_owned(),
+            expert_sw_rad: t,
+            predicted_sw_rad: *p,
+        });
     }
     let n = pred.len() as f64;
     let file = dir.join("predictions.csv");
-    write_atomic(&file, csv.as_bytes())?;
+    write_atomic(&file, predictions::to_csv(&rows).as_bytes())?;
     Ok((
         OpenLoopSummary {
             frames: pred.len(),
@@ -593,6 +628,22 @@ pub fn open_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn instruction_balance_gives_every_present_instruction_the_same_total_weight() {
+        // 6 follow, 3 left, 1 straight, no right: each present instruction sums to 10 / 3.
+        let codes = [0, 0, 0, 0, 0, 0, 1, 1, 1, 3];
+        let f = instruction_balance([6, 3, 0, 1]);
+        assert_eq!(f[2], 0.0, "an absent instruction gets no weight");
+        for (i, n) in [(0, 6.0f32), (1, 3.0), (3, 1.0)] {
+            assert!((f[i] * n - 10.0 / 3.0).abs() < 1e-5, "instruction {i}: {f:?}");
+        }
+        let mean: f32 = codes.iter().map(|&c| f[c]).sum::<f32>() / codes.len() as f32;
+        assert!((mean - 1.0).abs() < 1e-6, "mean factor {mean}");
+        // One instruction alone, or a balanced set, is left as it is.
+        assert_eq!(instruction_balance([0, 0, 0, 2])[3], 1.0);
+        assert_eq!(instruction_balance([5; 4]), [1.0; 4]);
+    }
     use crate::pipeline::config::{Backbone, Conditioning};
     use crate::pipeline::labels::LabelVehicle;
     use crate::pipeline::samples::{FrameIndex, FrameMeta};

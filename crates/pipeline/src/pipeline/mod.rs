@@ -28,6 +28,7 @@ pub mod drive;
 pub mod labels;
 pub mod learn;
 mod plots;
+mod predictions;
 mod report;
 mod samples;
 pub mod shard;

@@ -11,6 +11,7 @@ use plotters::prelude::*;
 use spatial::text::parse_tum;
 
 use super::learn::TrainingDrive;
+use super::predictions;
 use super::report::Report;
 use crate::fsio::read_text;
 
@@ -142,8 +143,9 @@ pub fn write_all(
         Ok(())
     })?);
 
-    // Steering over time: the first training drive (recorded, expert, pseudo) and the test
-    // drive (expert and every model's prediction).
+    // Steering over time: the first training drive's recorded frames (measured, expert,
+    // pseudo; its extra views share their frame's time and would zigzag) and the test drive
+    // (expert and every model's prediction).
     files.push(png(&dir.join("steering.png"), (W, 800), |root| {
         let panels = root.split_evenly((2, 1));
         if let Some(d) = drives.first() {
@@ -157,6 +159,7 @@ pub fn write_all(
                         .index
                         .frames
                         .iter()
+                        .filter(|f| f.view.is_none())
                         .filter_map(|f| Some((t(f.t_ns), f.measured_sw_rad?)))
                         .collect(),
                 ),
@@ -166,6 +169,7 @@ pub fn write_all(
                         .index
                         .frames
                         .iter()
+                        .filter(|f| f.view.is_none())
                         .filter_map(|f| Some((t(f.t_ns), f.expert_sw_rad?)))
                         .collect(),
                 ),
@@ -176,6 +180,7 @@ pub fn write_all(
                         format!("pseudo {key}"),
                         v.iter()
                             .zip(&d.frames.index.frames)
+                            .filter(|(_, f)| f.view.is_none())
                             .filter_map(|(s, f)| Some((t(f.t_ns), (*s)?)))
                             .collect(),
                     ));
@@ -187,22 +192,17 @@ pub fn write_all(
         let mut series = Vec::new();
         for (i, m) in r.models.iter().enumerate() {
             let p = out.join("open-loop").join(m.spec.name()).join("predictions.csv");
-            let text = read_text(&p)?;
-            let rows: Vec<Vec<f64>> = text
-                .lines()
-                .skip(1)
-                .map(|l| {
-                    l.split(',')
-                        .enumerate()
-                        .filter(|(j, _)| *j != 2)
-                        .map(|(_, v)| v.parse().unwrap_or(f64::NAN))
-                        .collect()
-                })
-                .collect();
+            let rows = predictions::read(&p)?;
             if i == 0 {
-                series.push(("expert".to_owned(), rows.iter().map(|r| (r[1], r[2])).collect()));
+                series.push((
+                    "expert".to_owned(),
+                    rows.iter().map(|r| (r.t_s, r.expert_sw_rad)).collect(),
+                ));
             }
-            series.push((m.spec.name(), rows.iter().map(|r| (r[1], r[3])).collect()));
+            series.push((
+                m.spec.name(),
+                rows.iter().map(|r| (r.t_s, r.predicted_sw_rad)).collect(),
+            ));
         }
         lines(
             &panels[1],

@@ -730,6 +730,25 @@ fn closed_loop_details(o: &mut String, r: &Report, expert: &ClosedLoopSummary) {
         }
     }
     let _ = writeln!(o, "| expert | {} |", cells(expert));
+    if let Some(e) = &r.expert_training_town {
+        let _ = writeln!(
+            o,
+            "\nEvery drive of the diagnostic in {} (outcome, RC %, DS %):\n\n| model | {} |\n|---|{}",
+            e.town,
+            e.routes
+                .iter()
+                .map(|x| format!("{} m, {}", x.route_length_m.round(), x.weather))
+                .collect::<Vec<_>>()
+                .join(" | "),
+            "---|".repeat(e.routes.len())
+        );
+        for m in &r.models {
+            if let Some(c) = &m.closed_loop_training_town {
+                let _ = writeln!(o, "| `{}` | {} |", m.spec.name(), cells(c));
+            }
+        }
+        let _ = writeln!(o, "| expert | {} |", cells(e));
+    }
 }
 
 /// Per-drive `(key, frames, MSE)` scores pooled per key, in first-seen order: `(key, frames,

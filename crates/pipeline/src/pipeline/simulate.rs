@@ -84,6 +84,15 @@ pub struct Drive {
 /// # Errors
 /// When a drive's file is not among the stage's outputs.
 pub fn drives(done: &Done<Vec<RunSummary>>) -> anyhow::Result<Vec<Drive>> {
+    // The summary holds the paths the stage wrote, which name the run directory of that run.
+    // A drive's files lie in the stage directory itself, so they are found there by name: a
+    // run directory that was moved or copied keeps working.
+    let local = |p: &Path| -> anyhow::Result<PathBuf> {
+        let name = p
+            .file_name()
+            .with_context(|| format!("stage {}: {} names no file", done.name, p.display()))?;
+        Ok(done.dir.join(name))
+    };
     let rel = |p: &Path| -> anyhow::Result<String> {
         Ok(p.strip_prefix(&done.dir)
             .with_context(|| format!("{} is outside {}", p.display(), done.dir.display()))?
@@ -94,22 +103,28 @@ pub fn drives(done: &Done<Vec<RunSummary>>) -> anyhow::Result<Vec<Drive>> {
         .iter()
         .map(|r| {
             let perturbation = match &r.perturbation {
-                Some(p) => Some((p.clone(), done.hash_of(&rel(p)?)?)),
+                Some(p) => {
+                    let p = local(p)?;
+                    let hash = done.hash_of(&rel(&p)?)?;
+                    Some((p, hash))
+                }
                 None => None,
             };
             let views = match &r.views {
                 Some(v) => {
-                    let mut hashes = vec![done.hash_of(&rel(v)?)?];
-                    for b in view_bags(v)? {
+                    let v = local(v)?;
+                    let mut hashes = vec![done.hash_of(&rel(&v)?)?];
+                    for b in view_bags(&v)? {
                         hashes.push(done.hash_of(&rel(&b)?)?);
                     }
-                    Some((v.clone(), hashes))
+                    Some((v, hashes))
                 }
                 None => None,
             };
+            let bag = local(&r.bag)?;
             Ok(Drive {
-                bag: r.bag.clone(),
-                hash: done.hash_of(&rel(&r.bag)?)?,
+                hash: done.hash_of(&rel(&bag)?)?,
+                bag,
                 perturbation,
                 views,
             })
