@@ -9,7 +9,8 @@
 //!   counting them;
 //! - [`parse_camera_frame`]: the camera sidecar JSON; [`parse_cams_lidars`] and [`View`]: the
 //!   sensor configuration and the view maths (axes are the columns, y re-orthogonalised
-//!   against x, norms below 1e-10 rejected); [`cloud_to_vehicle`]: points from the camera view
+//!   against x, norms below 1e-10 rejected), with every sensor's `vehicle_from_sensor`
+//!   ([`SensorConfig::sensor_poses`]); [`cloud_to_vehicle`]: points from the camera view
 //!   frame to the vehicle frame, then to SSIL axes;
 //! - [`parse_bus_signals`]: steering (signed with its `_sign` signal, the 614.10 / 614.25
 //!   sentinels invalid), speed and yaw rate, each on its own time base, looked up at
@@ -46,4 +47,6 @@ pub use error::A2d2Error;
 pub use npy::{NpyArray, NpyData, NpyError, parse_npy};
 pub use npz::{MAX_MEMBER_BYTES, NpzCloud, NpzKeySet, parse_npz};
 pub use sidecar::{CameraFrame, parse_camera_frame};
-pub use view::{CameraConfig, MIN_AXIS_NORM, SensorConfig, View, parse_cams_lidars, transform_from_to};
+pub use view::{
+    CameraConfig, MIN_AXIS_NORM, SensorConfig, SensorKind, SensorPose, View, parse_cams_lidars, transform_from_to,
+};

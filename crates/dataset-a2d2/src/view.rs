@@ -103,6 +103,14 @@ pub struct CameraConfig {
     /// The camera's `tstamp_delay`, µs, if given (not applied by the raw set; datasets.md §2.7).
     #[serde(rename = "tstamp_delay", default)]
     pub tstamp_delay_us: Option<i64>,
+    /// `CamMatrix`, the 3×3 intrinsics of the undistorted image (pixels), if given.
+    #[serde(rename = "CamMatrix", default)]
+    pub cam_matrix: Option<[[f64; 3]; 3]>,
+    /// The second view some cameras carry (`view_`), as written. The A2R FAQ calls it unused
+    /// and the reader never applies it; [`SensorConfig::sensor_poses`] reports it beside
+    /// `view` where it is a whole view.
+    #[serde(rename = "view_", default)]
+    pub second_view: Option<serde_json::Value>,
 }
 
 #[derive(Deserialize)]
@@ -143,7 +151,67 @@ pub fn parse_cams_lidars(text: &str) -> Result<SensorConfig, A2d2Error> {
     })
 }
 
+/// What kind of sensor a [`SensorPose`] belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SensorKind {
+    /// A camera's `view`.
+    Camera,
+    /// A camera's second `view_` (unused by the reader).
+    CameraSecondView,
+    /// A LiDAR's `view`.
+    Lidar,
+}
+
+/// One sensor view of `cams_lidars.json` in the vehicle frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorPose {
+    /// The view's field path (`cameras.front_center.view`, `lidars.front_left.view`).
+    pub field: String,
+    /// The sensor's name (`front_center`).
+    pub name: String,
+    /// Camera, camera second view, or LiDAR.
+    pub kind: SensorKind,
+    /// `vehicle_from_sensor` in the vehicle's own axes (ISO 8855: x forward, y left, z up),
+    /// through `vehicle.view`.
+    pub vehicle_from_sensor: Pose,
+}
+
 impl SensorConfig {
+    /// Every sensor view in the vehicle frame: each camera's `view` (then its `view_` where it
+    /// parses as a view), then each LiDAR's, by name within each group.
+    ///
+    /// # Errors
+    /// A degenerate view (named by its field), including a `view_` that is a view with
+    /// degenerate axes. A `view_` that is not a view at all (`{}`) is skipped: the A2R FAQ
+    /// says to ignore those fields.
+    pub fn sensor_poses(&self) -> Result<Vec<SensorPose>, A2d2Error> {
+        let mut out = Vec::new();
+        let mut push = |view: &View, field: String, name: &str, kind| -> Result<(), A2d2Error> {
+            let vehicle_from_sensor = transform_from_to(view, &field, &self.vehicle, "vehicle.view")?;
+            out.push(SensorPose {
+                field,
+                name: name.to_owned(),
+                kind,
+                vehicle_from_sensor,
+            });
+            Ok(())
+        };
+        for (name, camera) in &self.cameras {
+            push(&camera.view, format!("cameras.{name}.view"), name, SensorKind::Camera)?;
+            let second = camera
+                .second_view
+                .as_ref()
+                .and_then(|v| View::deserialize(v).ok());
+            if let Some(second) = second {
+                push(&second, format!("cameras.{name}.view_"), name, SensorKind::CameraSecondView)?;
+            }
+        }
+        for (name, view) in &self.lidars {
+            push(view, format!("lidars.{name}.view"), name, SensorKind::Lidar)?;
+        }
+        Ok(out)
+    }
+
     fn camera_view(&self, camera: &str) -> Result<&View, A2d2Error> {
         self.cameras
             .get(camera)
@@ -274,6 +342,50 @@ mod tests {
         assert!(
             parse_cams_lidars(r#"{"vehicle": {}}"#)
                 .is_err_and(|e| e.to_string().contains("missing field `view`"))
+        );
+    }
+
+    #[test]
+    fn sensor_poses_list_every_view_through_the_vehicle_view() {
+        // The vehicle view is shifted 1 m forward and yawed +90°; a camera 2 m ahead of the
+        // car's origin looking along the car's x, with a whole second view 1° off, a LiDAR
+        // 1.1 m up with its x axis to the right, and a camera whose `view_` is empty.
+        let text = r#"{
+          "vehicle": {"view": {"origin": [1, 0, 0], "x-axis": [0, 1, 0], "y-axis": [-1, 0, 0]}},
+          "lidars": {"top": {"view": {"origin": [1, 0, 1.1], "x-axis": [0, -1, 0], "y-axis": [1, 0, 0]}}},
+          "cameras": {
+            "front_center": {"view": {"origin": [2, 0, 1], "x-axis": [1, 0, 0], "y-axis": [0, 1, 0]},
+                             "view_": {"origin": [2, 0, 1], "x-axis": [0.9998477, 0.0174524, 0], "y-axis": [-0.0174524, 0.9998477, 0]},
+                             "CamMatrix": [[1000, 0, 960], [0, 1000, 604], [0, 0, 1]]},
+            "rear_center": {"view": {"origin": [-1, 0, 1], "x-axis": [-1, 0, 0], "y-axis": [0, -1, 0]}, "view_": {}}
+          }
+        }"#;
+        let cfg = parse_cams_lidars(text).expect("valid");
+        assert_eq!(cfg.cameras["front_center"].cam_matrix.map(|m| m[0][2]), Some(960.0));
+        let poses = cfg.sensor_poses().expect("valid");
+        let fields: Vec<&str> = poses.iter().map(|p| p.field.as_str()).collect();
+        assert_eq!(
+            fields,
+            ["cameras.front_center.view", "cameras.front_center.view_", "cameras.rear_center.view", "lidars.top.view"]
+        );
+        assert_eq!(poses[1].kind, SensorKind::CameraSecondView);
+        // In the vehicle view's axes (x along the car's y): the camera sits at (0, -1, 1) and
+        // looks along the vehicle's -y.
+        let front = poses[0].vehicle_from_sensor;
+        assert_relative_eq!(front * Point3::origin(), Point3::new(0.0, -1.0, 1.0), epsilon = 1e-12);
+        assert_relative_eq!(front * Vector3::x(), -Vector3::y(), epsilon = 1e-12);
+        // The second view is 1° of yaw from the first.
+        let angle = poses[0].vehicle_from_sensor.rotation.angle_to(&poses[1].vehicle_from_sensor.rotation);
+        assert_relative_eq!(angle.to_degrees(), 1.0, epsilon = 1e-4);
+        let lidar = poses[3].vehicle_from_sensor;
+        assert_relative_eq!(lidar * Point3::origin(), Point3::new(0.0, 0.0, 1.1), epsilon = 1e-12);
+        // A degenerate second view is an error naming it.
+        let bad = text.replace(r#""x-axis": [0.9998477, 0.0174524, 0]"#, r#""x-axis": [0, 0, 0]"#);
+        assert!(
+            parse_cams_lidars(&bad)
+                .expect("valid JSON")
+                .sensor_poses()
+                .is_err_and(|e| e.to_string().starts_with("field `cameras.front_center.view_.x-axis`"))
         );
     }
 

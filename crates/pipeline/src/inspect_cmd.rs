@@ -15,7 +15,8 @@ use crate::source::{ScanDataset, SourceOptions, open_driving, scene_index};
 /// Arguments of `ssil inspect`.
 #[derive(Debug, Args)]
 pub struct InspectArgs {
-    /// A nuScenes `.pcd.bin`, a KITTI velodyne `.bin`, a `.pcd`, a `.jpg`/`.png` image or an `.mcap` bag.
+    /// A nuScenes `.pcd.bin`, a KITTI velodyne `.bin`, a `.pcd`, a `.jpg`/`.png` image, an `.mcap`
+    /// bag, or A2D2's `cams_lidars.json` (every sensor's `vehicle_from_sensor`).
     #[arg(required_unless_present = "dataset", conflicts_with = "dataset")]
     pub file: Option<PathBuf>,
     /// Summarise a dataset instead of a file: nuscenes, a2d2, mcap or synthetic.
@@ -165,16 +166,79 @@ fn inspect(path: &Path) -> anyhow::Result<Value> {
         let mut v = summary_with("pcd", scan_summary(&cloud.scan));
         v["dropped_non_finite"] = json!(cloud.dropped_non_finite);
         v
+    } else if name.ends_with(".json") {
+        let text = String::from_utf8(bytes).map_err(|e| at(&e))?;
+        let config = dataset_a2d2::parse_cams_lidars(&text)
+            .map_err(|e| anyhow::anyhow!("{}: not an A2D2 cams_lidars.json: {e}", path.display()))?;
+        sensor_config_summary(&config).map_err(|e| at(&e))?
     } else if name.ends_with(".jpg") || name.ends_with(".jpeg") || name.ends_with(".png") {
         let img = image::load_from_memory(&bytes).map_err(|e| at(&e))?;
         json!({ "format": "image", "kind": "image", "width": img.width(), "height": img.height() })
     } else {
         bail!(
-            "{}: unknown file kind (expected .pcd.bin, .bin, .pcd, .jpg or .png)",
+            "{}: unknown file kind (expected .pcd.bin, .bin, .pcd, .jpg, .png, .mcap or A2D2's cams_lidars.json)",
             path.display()
         );
     };
     Ok(v)
+}
+
+/// One pose as JSON: translation (m), unit quaternion (w, x, y, z), roll/pitch/yaw (deg, the
+/// z-y'-x'' Tait-Bryan angles of the rotation) and where the sensor's own x axis points.
+fn pose_summary(pose: &spatial::Pose) -> Value {
+    let t = pose.translation.vector;
+    let q = pose.rotation;
+    let (roll, pitch, yaw) = q.euler_angles();
+    let x_axis = q * nalgebra::Vector3::x();
+    json!({
+        "translation_m": [t.x, t.y, t.z],
+        "quaternion_wxyz": [q.w, q.i, q.j, q.k],
+        "roll_pitch_yaw_deg": [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()],
+        "x_axis_in_vehicle": [x_axis.x, x_axis.y, x_axis.z],
+    })
+}
+
+/// `cams_lidars.json`: every sensor's `vehicle_from_sensor` and the cameras' lens data.
+fn sensor_config_summary(config: &dataset_a2d2::SensorConfig) -> Result<Value, dataset_a2d2::A2d2Error> {
+    use dataset_a2d2::SensorKind;
+    let mut cameras = serde_json::Map::new();
+    let mut lidars = serde_json::Map::new();
+    for pose in config.sensor_poses()? {
+        let v = pose_summary(&pose.vehicle_from_sensor);
+        match pose.kind {
+            SensorKind::Lidar => {
+                lidars.insert(pose.name, json!({ "vehicle_from_sensor": v }));
+            }
+            SensorKind::Camera => {
+                let c = &config.cameras[&pose.name];
+                let intrinsics = c.cam_matrix.map(|m| {
+                    json!({ "fx_px": m[0][0], "fy_px": m[1][1], "cx_px": m[0][2], "cy_px": m[1][2] })
+                });
+                cameras.insert(
+                    pose.name,
+                    json!({
+                        "vehicle_from_sensor": v,
+                        "lens": c.lens,
+                        "resolution": c.resolution,
+                        "tstamp_delay_us": c.tstamp_delay_us,
+                        "intrinsics": intrinsics,
+                    }),
+                );
+            }
+            SensorKind::CameraSecondView => {
+                if let Some(c) = cameras.get_mut(&pose.name) {
+                    c["second_view_vehicle_from_sensor"] = v;
+                }
+            }
+        }
+    }
+    Ok(json!({
+        "format": "a2d2-cams-lidars",
+        "kind": "calibration",
+        "vehicle_frame": "A2D2 vehicle.view (ISO 8855: x forward, y left, z up), metres",
+        "cameras": cameras,
+        "lidars": lidars,
+    }))
 }
 
 fn summary_with(format: &str, mut v: Value) -> Value {

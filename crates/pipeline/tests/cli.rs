@@ -31,6 +31,11 @@ fn ssil(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// What a run printed on stderr.
+fn err(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
@@ -304,7 +309,6 @@ fn pipeline_run(dir: &TempDir, out: &str, extra: &[&str]) -> Output {
 #[test]
 fn pipeline_runs_every_stage_caches_them_and_resumes_an_interrupted_training() {
     let dir = TempDir::new("pipeline");
-    let err = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
 
     // Interrupted after 3 training steps: exit 1, the checkpoint kept.
     let o = pipeline_run(&dir, "run", &["--interrupt-after-steps", "3"]);
@@ -682,7 +686,6 @@ fn simulate_rejects_unknown_towns() {
 #[test]
 fn pipeline_trains_and_tests_on_recorded_bags_without_a_closed_loop() {
     let dir = TempDir::new("pipeline-mcap");
-    let err = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
     // Two recorded drives as a folder of ROS 2 bags: the first trains, the last is the test scene.
     let bags = dir.0.join("bags");
     let o = ssil(&[
@@ -982,7 +985,6 @@ fn done_stages(stderr: &str) -> std::collections::BTreeSet<String> {
 #[test]
 fn shards_split_the_data_stages_disjointly_and_gather_into_the_single_run() {
     let dir = TempDir::new("shards");
-    let err = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
     // Two training towns and the test town: three work items, one per shard of 3.
     let config = dir.file(
         "shards.toml",
@@ -1250,4 +1252,54 @@ fn label_shards_split_a_datasets_scenes_and_match_one_scene_runs() {
         s(&sharded),
     ]);
     assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn inspect_prints_every_a2d2_sensor_in_the_vehicle_frame() {
+    // A cams_lidars.json in A2D2's layout: a front camera 1.7 m ahead and yawed 2° left, with
+    // a second `view_`; a LiDAR 1.1 m up whose x axis points to the car's right.
+    let dir = TempDir::new("a2d2-calib");
+    let (c, sn) = (2.0_f64.to_radians().cos(), 2.0_f64.to_radians().sin());
+    let text = format!(
+        r#"{{
+      "vehicle": {{"view": {{"origin": [0, 0, 0], "x-axis": [1, 0, 0], "y-axis": [0, 1, 0]}},
+                   "ego-dimensions": {{"x-range": [-1, 4], "y-range": [-1.25, 1.25], "z-range": [-0.75, 1.5]}}}},
+      "lidars": {{"front_center": {{"view": {{"origin": [1.7, 0, 1.1], "x-axis": [0, -1, 0], "y-axis": [1, 0, 0]}}}}}},
+      "cameras": {{"front_center": {{
+          "view": {{"origin": [1.7, 0, 0.9], "x-axis": [{c}, {sn}, 0], "y-axis": [{m}, {c}, 0]}},
+          "view_": {{"origin": [1.7, 0, 0.9], "x-axis": [1, 0, 0], "y-axis": [0, 1, 0]}},
+          "Lens": "Telecam", "Resolution": [1920, 1208], "tstamp_delay": 25000,
+          "CamMatrix": [[1687.3, 0, 965.4], [0, 1783.4, 684.4], [0, 0, 1]]}}}}
+    }}"#,
+        m = -sn
+    );
+    let file = dir.file("cams_lidars.json", &text);
+    let o = ssil(&["inspect", s(&file)]);
+    assert!(o.status.success(), "{}", err(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["format"], "a2d2-cams-lidars");
+    let cam = &v["cameras"]["front_center"];
+    let num = |v: &serde_json::Value| v.as_f64().unwrap();
+    let pose = &cam["vehicle_from_sensor"];
+    for (got, want) in pose["translation_m"].as_array().unwrap().iter().zip([1.7, 0.0, 0.9]) {
+        assert!((num(got) - want).abs() < 1e-12, "{pose}");
+    }
+    assert!((num(&pose["roll_pitch_yaw_deg"][2]) - 2.0).abs() < 1e-9, "{pose}");
+    assert!(num(&cam["second_view_vehicle_from_sensor"]["roll_pitch_yaw_deg"][2]).abs() < 1e-9);
+    assert_eq!(cam["intrinsics"]["cx_px"], 965.4);
+    assert_eq!(cam["resolution"][0], 1920);
+    assert_eq!(cam["tstamp_delay_us"], 25000);
+    let lidar = &v["lidars"]["front_center"]["vehicle_from_sensor"];
+    assert!((num(&lidar["x_axis_in_vehicle"][1]) + 1.0).abs() < 1e-12, "{lidar}");
+    assert!((num(&lidar["roll_pitch_yaw_deg"][2]) + 90.0).abs() < 1e-9, "{lidar}");
+
+    // A JSON file that is not a sensor configuration names the file and what is missing.
+    let bad = dir.file("cams_lidars_broken.json", r#"{"vehicle": {}}"#);
+    let o = ssil(&["inspect", s(&bad)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        err(&o).contains("cams_lidars_broken.json") && err(&o).contains("missing field `view`"),
+        "{}",
+        err(&o)
+    );
 }
