@@ -45,6 +45,7 @@
 //! measured on a GPU here: their speed and memory there are unknown.
 
 pub mod checkpoint;
+mod ema;
 mod error;
 mod image;
 mod model;
@@ -57,6 +58,7 @@ mod schedule;
 mod train;
 mod transfuser;
 
+pub use ema::WeightAverage;
 pub use error::{Error, Result};
 pub use image::ImageShape;
 pub use model::Model;

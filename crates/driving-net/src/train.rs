@@ -9,8 +9,11 @@
 //! * `last.safetensors` — everything needed to resume: parameters (`param.<name>`), AdamW moments
 //!   (`adam_m.<name>`, `adam_v.<name>`), and in the metadata the network and training
 //!   configurations and the loop state (epoch, step, shuffling RNG position, history).
-//! * `model.safetensors` — the latest weights alone ([`Model::load`], Python `safetensors`).
-//! * `best.safetensors` — the weights of the epoch with the lowest validation MSE.
+//!   With [`TrainConfig::ema_decay`] it also holds the moving average (`ema.<name>`).
+//! * `model.safetensors` — the latest weights alone ([`Model::load`], Python `safetensors`): the
+//!   moving average where there is one.
+//! * `best.safetensors` — the weights of the epoch with the lowest validation MSE (the average's,
+//!   where there is one: that is what is validated).
 //!
 //! Training runs on the model's device ([`Model::device`]): batches are copied there, and off
 //! the CPU every custom op and the AdamW update run their composite fallbacks.
@@ -25,6 +28,7 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{self, KIND_KEY, NET_CONFIG_KEY};
+use crate::ema::WeightAverage;
 use crate::model::Model;
 use crate::net::NetConfig;
 use crate::optim::{AdamW, AdamWConfig};
@@ -58,6 +62,11 @@ pub struct TrainConfig {
     /// `["head."]` to fit a new head on frozen features); `None`: all.
     #[serde(default)]
     pub trainable: Option<Vec<String>>,
+    /// Keep an exponential moving average of the weights with this decay (per step) and
+    /// validate, keep as best and save as `model.safetensors` the average instead of the raw
+    /// weights; `None`: the raw weights.
+    #[serde(default)]
+    pub ema_decay: Option<f64>,
 }
 
 impl TrainConfig {
@@ -78,6 +87,7 @@ impl TrainConfig {
             checkpoint_every_steps: None,
             eval_batch_size: 512,
             trainable: None,
+            ema_decay: None,
         }
     }
 
@@ -101,6 +111,7 @@ impl TrainConfig {
             checkpoint_every_steps: Some(500),
             eval_batch_size: 64,
             trainable: None,
+            ema_decay: None,
         }
     }
 }
@@ -187,6 +198,7 @@ pub struct Trainer {
     state: LoopState,
     rng: ChaCha8Rng,
     dir: Option<PathBuf>,
+    ema: Option<WeightAverage>,
 }
 
 fn shuffle_rng(seed: u64) -> ChaCha8Rng {
@@ -284,6 +296,10 @@ impl Trainer {
         }
         let optimizer = AdamW::new(vars, config.optimizer);
         let rng = shuffle_rng(config.seed);
+        let ema = config
+            .ema_decay
+            .map(|d| WeightAverage::new(model.params(), d))
+            .transpose()?;
         Ok(Self {
             model,
             optimizer,
@@ -300,6 +316,7 @@ impl Trainer {
             rng,
             config,
             dir: None,
+            ema,
         })
     }
 
@@ -354,6 +371,21 @@ impl Trainer {
             .optimizer
             .load_state(&tensors, state.global_step)
             .map_err(|e| bad(e.to_string()))?;
+        if let Some(d) = trainer.config.ema_decay {
+            let values: BTreeMap<String, Tensor> = tensors
+                .iter()
+                .filter_map(|(k, t)| k.strip_prefix("ema.").map(|n| (n.to_string(), t.clone())))
+                .collect();
+            let names = model_names(&trainer.model)?;
+            if values.keys().ne(names.iter()) {
+                return Err(bad(format!(
+                    "ema_decay {d} but {} of {} ema.<name> tensors",
+                    values.len(),
+                    names.len()
+                )));
+            }
+            trainer.ema = Some(WeightAverage::from_values(values, d)?);
+        }
         trainer.state = state;
         trainer.dir = Some(dir.to_path_buf());
         Ok(trainer)
@@ -377,10 +409,30 @@ impl Trainer {
         &self.config
     }
 
-    /// Consumes the trainer, returning the model (with its latest weights).
+    /// Consumes the trainer, returning the model (with its latest raw weights, not the moving
+    /// average; see [`Self::averaged_model_tensors`]).
     #[must_use]
     pub fn into_model(self) -> Model {
         self.model
+    }
+
+    /// The moving average of the weights, by name, when [`TrainConfig::ema_decay`] is set.
+    #[must_use]
+    pub fn averaged_model_tensors(&self) -> Option<&BTreeMap<String, Tensor>> {
+        self.ema.as_ref().map(WeightAverage::values)
+    }
+
+    /// Runs `f` with the moving average in the model's variables (the raw weights put back
+    /// afterwards, also when `f` fails), or with the raw weights where there is no average.
+    fn with_deployed_weights<T>(&self, f: impl FnOnce(&Model) -> Result<T>) -> Result<T> {
+        let Some(ema) = &self.ema else {
+            return f(&self.model);
+        };
+        let raw: HashMap<String, Tensor> = self.model.params().tensors()?.into_iter().collect();
+        self.model.params().assign(&ema.to_map())?;
+        let out = f(&self.model);
+        self.model.params().assign(&raw)?;
+        out
     }
 
     /// Writes `last.safetensors` and `model.safetensors` (no-op without a directory).
@@ -399,13 +451,16 @@ impl Trainer {
             .map(|(k, t)| (format!("param.{k}"), t))
             .collect();
         tensors.extend(self.optimizer.state_tensors()?);
+        if let Some(ema) = &self.ema {
+            tensors.extend(ema.values().iter().map(|(k, t)| (format!("ema.{k}"), t.clone())));
+        }
         let mut meta = checkpoint::model_metadata(self.model.config())?;
         meta.insert(KIND_KEY.into(), STATE_KIND.into());
         meta.insert(TRAIN_CONFIG_KEY.into(), to_json(&self.config)?);
         meta.insert(LOOP_STATE_KEY.into(), to_json(&self.state)?);
         debug_assert!(meta.contains_key(NET_CONFIG_KEY));
         checkpoint::write_safetensors(&dir.join("last.safetensors"), &tensors, meta)?;
-        self.model.save(&dir.join("model.safetensors"))
+        self.with_deployed_weights(|m| m.save(&dir.join("model.safetensors")))
     }
 
     fn steps_per_epoch(&self, n: usize) -> usize {
@@ -475,6 +530,9 @@ impl Trainer {
                 let loss = weighted_mse(&pred, &batch.targets, &weights)?;
                 let grads = loss.backward()?;
                 self.optimizer.step(&grads, lr)?;
+                if let Some(ema) = &mut self.ema {
+                    ema.update(self.model.params())?;
+                }
                 let loss = f64::from(loss.to_scalar::<f32>()?);
                 self.state.loss_sum += loss * idx.len() as f64;
                 self.state.loss_count += idx.len() as u64;
@@ -500,8 +558,9 @@ impl Trainer {
                     self.save_checkpoint()?;
                 }
             }
+            let batch = self.config.eval_batch_size;
             let val_mse = match val {
-                Some(v) => Some(evaluate_mse(&self.model, v, self.config.eval_batch_size)?),
+                Some(v) => Some(self.with_deployed_weights(|m| evaluate_mse(m, v, batch))?),
                 None => None,
             };
             let best = match (val_mse, self.state.best) {
@@ -512,7 +571,7 @@ impl Trainer {
             if best && let Some(m) = val_mse {
                 self.state.best = Some((epoch, m));
                 if let Some(dir) = &self.dir {
-                    self.model.save(&dir.join("best.safetensors"))?;
+                    self.with_deployed_weights(|m| m.save(&dir.join("best.safetensors")))?;
                 }
             }
             let stats = EpochStats {
@@ -535,6 +594,11 @@ impl Trainer {
         }
         Ok(self.report(true))
     }
+}
+
+/// The model's variable names, in order.
+fn model_names(model: &Model) -> Result<Vec<String>> {
+    Ok(model.params().vars()?.into_iter().map(|(k, _)| k).collect())
 }
 
 fn to_json<T: Serialize>(value: &T) -> Result<String> {

@@ -227,6 +227,61 @@ fn resume_after_interruption_continues_identically() {
     );
 }
 
+fn tensor_bits(tensors: &std::collections::BTreeMap<String, candle_core::Tensor>) -> Vec<(String, Vec<u32>)> {
+    tensors
+        .iter()
+        .map(|(k, t)| {
+            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            (k.clone(), v.into_iter().map(f32::to_bits).collect())
+        })
+        .collect()
+}
+
+#[test]
+fn the_moving_average_is_validated_saved_and_resumed() {
+    let net = tiny_config(tiny_pilotnet(), ConditioningConfig::Selection);
+    let data = dataset(net.backbone.input(), 10, 3);
+    let val = dataset(net.backbone.input(), 6, 4);
+    let mut cfg = config(3, 4, 3e-3);
+    cfg.checkpoint_every_steps = Some(2);
+    cfg.ema_decay = Some(0.8);
+
+    // Without an average the raw weights are what is saved; with one they differ from it.
+    let mut plain_cfg = cfg.clone();
+    plain_cfg.ema_decay = None;
+    let mut plain = Trainer::new(&net, plain_cfg).unwrap();
+    plain.fit(&data, Some(&val), &mut no_events).unwrap();
+    assert!(plain.averaged_model_tensors().is_none());
+
+    let mut full = Trainer::new(&net, cfg.clone()).unwrap();
+    let full_report = full.fit(&data, Some(&val), &mut no_events).unwrap();
+    // The average does not change the raw trajectory.
+    assert_eq!(bits(full.model()), bits(plain.model()));
+    let averaged = tensor_bits(full.averaged_model_tensors().unwrap());
+    assert_ne!(averaged, bits(full.model()));
+
+    let dir = tmp("driving-net-ema");
+    let mut first = Trainer::new(&net, cfg).unwrap().with_checkpoint_dir(&dir);
+    let mut stop_at_4 = |e: &Event| match e {
+        Event::Step(s) if s.global_step == 4 => ControlFlow::Break(()),
+        _ => ControlFlow::Continue(()),
+    };
+    assert!(!first.fit(&data, Some(&val), &mut stop_at_4).unwrap().completed);
+    drop(first);
+    let mut resumed = Trainer::resume(&dir).unwrap();
+    let report = resumed.fit(&data, Some(&val), &mut no_events).unwrap();
+    assert_eq!(report.history, full_report.history);
+    assert_eq!(tensor_bits(resumed.averaged_model_tensors().unwrap()), averaged);
+    // model.safetensors holds the average, and best.safetensors the validated (averaged)
+    // weights: loading it reproduces the best epoch's validation MSE.
+    assert_eq!(bits(&Model::load(&dir.join("model.safetensors")).unwrap()), averaged);
+    let (_, best_mse) = report.best.unwrap();
+    let again = evaluate_mse(&Model::load(&dir.join("best.safetensors")).unwrap(), &val, 8).unwrap();
+    assert!((again - best_mse).abs() <= 1e-9 * best_mse.max(1.0), "{again} vs {best_mse}");
+    // The raw weights go on in the trainer's model.
+    assert_eq!(bits(resumed.model()), bits(plain.model()));
+}
+
 #[test]
 fn flagged_labels_count_less() {
     // the same image twice with contradicting targets: the weighted optimum is

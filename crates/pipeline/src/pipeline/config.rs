@@ -162,6 +162,10 @@ pub struct TrainSettings {
     /// many of lane following. The validation MSE stays unweighted.
     #[serde(default)]
     pub balance_instructions: bool,
+    /// Keep an exponential moving average of the weights with this decay per step, and
+    /// validate, select and deploy the average (Polyak averaging); unset: the raw weights.
+    #[serde(default)]
+    pub ema_decay: Option<f64>,
     /// The seed of the networks' initialisation, sample order and augmentation (default: the
     /// run's `seed`, which also draws the data). Another value retrains the same data from
     /// another start: the spread of the scores over training seeds is the noise floor of a
@@ -393,6 +397,7 @@ impl PipelineConfig {
                     checkpoint_every_steps: 2,
                     augment: true,
                     balance_instructions: false,
+                    ema_decay: None,
                     seed: None,
                 },
                 models: both(Pilotnet, Caca).to_vec(),
@@ -441,6 +446,7 @@ impl PipelineConfig {
                     checkpoint_every_steps: 25,
                     augment: true,
                     balance_instructions: false,
+                    ema_decay: None,
                     seed: None,
                 },
                 models: [both(Pilotnet, Caca), both(Transfuser, Caca)].concat(),
@@ -502,6 +508,7 @@ impl PipelineConfig {
                         checkpoint_every_steps: 200,
                         augment: true,
                         balance_instructions: false,
+                        ema_decay: None,
                         seed: None,
                     },
                     models,
@@ -594,6 +601,9 @@ impl PipelineConfig {
         }
         if !(t.lr > 0.0 && t.lr.is_finite()) {
             bail!("train.lr must be positive");
+        }
+        if t.ema_decay.is_some_and(|d| !(d > 0.0 && d < 1.0)) {
+            bail!("train.ema_decay must be in (0, 1)");
         }
         if !(0.0..0.9).contains(&t.validation_fraction) || t.validation_fraction.is_nan() {
             bail!("train.validation_fraction must be in [0, 0.9)");

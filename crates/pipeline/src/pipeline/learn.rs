@@ -370,6 +370,7 @@ pub fn train(
         checkpoint_every_steps: Some(settings.checkpoint_every_steps),
         eval_batch_size: 64,
         trainable: fine_tune.map(|f| f.trainable.clone()),
+        ema_decay: settings.ema_decay,
     };
     let ckpt = ctx.dir.join("checkpoints");
     let mut resumed_from_step = None;
