@@ -420,7 +420,6 @@ pub fn bench_shards(root: &Path, args: &[String]) -> anyhow::Result<()> {
             times[i].push(s);
         }
     }
-    #[allow(clippy::cast_precision_loss)] // a handful of items
     let items = ITEMS as f64;
     let base_s = crate::bench::median(times[0].clone());
     let mut table = format!(

@@ -101,7 +101,6 @@ fn inverse_normal_cdf(p: f64) -> f64 {
 #[must_use]
 pub(crate) fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     let (xi, yi) = (floor_i64(x), floor_i64(y));
-    #[allow(clippy::cast_precision_loss)] // lattice coordinates of a town are far below 2^53
     let (xf, yf) = (xi as f64, yi as f64);
     let (tx, ty) = (smooth(x - xf), smooth(y - yf));
     let at = |i: i64, j: i64| unit(hash3(seed, i as u64, j as u64));
@@ -112,7 +111,7 @@ pub(crate) fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
 
 /// `x.floor()` as an integer without the libm call that `f64::floor` is on baseline x86-64
 /// (the truncation toward zero is one instruction; it is one too high for negative non-integers).
-#[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)] // town coordinates fit
+#[allow(clippy::cast_possible_truncation)] // town coordinates fit
 fn floor_i64(x: f64) -> i64 {
     let t = x as i64;
     if (t as f64) > x { t - 1 } else { t }

@@ -256,7 +256,6 @@ impl SurfaceMap {
     }
 
     fn fill_block(&self, c: usize, block: &mut [u8]) {
-        #[allow(clippy::cast_precision_loss)] // grid indices
         let corner = self.origin + V2::new((c % self.nx) as f64, (c / self.nx) as f64) * CELL_M;
         let step = CELL_M / FINE as f64;
         let h = step * std::f64::consts::FRAC_1_SQRT_2 + 1e-9; // half diagonal, rounding aside
@@ -264,7 +263,6 @@ impl SurfaceMap {
         let (lw, lhw) = (self.lane_width_m, LINE_HALF_WIDTH_M);
         let items = &self.cell_items[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
         for (k, out) in block.iter_mut().enumerate() {
-            #[allow(clippy::cast_precision_loss)] // fine indices
             let p = corner + V2::new((k % FINE) as f64 + 0.5, (k / FINE) as f64 + 0.5) * step;
             // Bounds over the cell of what `classify_cell` decides from: whether some strip
             // contains the point, whether some sidewalk does, and the distance to the nearest
@@ -365,8 +363,7 @@ impl SurfaceMap {
         let rel = p - self.origin;
         #[allow(
             clippy::cast_possible_truncation,
-            clippy::cast_sign_loss,
-            clippy::cast_precision_loss
+            clippy::cast_sign_loss
         )]
         // non-negative; clamped into the block against rounding at its far edge
         let (fx, fy) = (

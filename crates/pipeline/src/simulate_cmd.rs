@@ -187,7 +187,6 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
     for (r, weather) in (0..args.routes).zip(weathers) {
         let route = world.sample_route(r, 200.0, 5000.0)?;
         config.weather = Some(weather.clone());
-        #[allow(clippy::cast_precision_loss)]
         let horizon_s = max_frames as f64 * config.frame_period_ns as f64 * 1e-9;
         let pulses = args.perturb.then(|| {
             Perturbations::new(
@@ -243,7 +242,6 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
             if let Some(p) = &pulses {
                 // The command issued at this frame, held until the next: the expert's plus the
                 // pulse's offset at this frame's time.
-                #[allow(clippy::cast_precision_loss)]
                 let t_s = rec.frame.timestamp.0 as f64 * 1e-9;
                 let offset = p.offset_rad(t_s);
                 if p.is_active(t_s) {

@@ -228,7 +228,7 @@ pub fn instruction_balance(counts: [usize; 4]) -> [f32; 4] {
         if c == 0 {
             0.0
         } else {
-            #[allow(clippy::cast_precision_loss, clippy::cast_possible_truncation)]
+            #[allow(clippy::cast_possible_truncation)]
             let f = (n as f64 / (present * c) as f64) as f32;
             f
         }
@@ -596,7 +596,6 @@ pub fn open_loop(
         let slot = &mut by_instr[l.instruction.min(3)];
         slot.0 += 1;
         slot.1 += (p - t).powi(2);
-        #[allow(clippy::cast_precision_loss)]
         let t_s = test.index.frames[i].t_ns as f64 * 1e-9;
         rows.push(Prediction {
             frame: i,

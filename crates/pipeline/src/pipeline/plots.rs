@@ -107,13 +107,21 @@ pub fn write_all(
     label_dirs: &[PathBuf],
 ) -> anyhow::Result<Vec<PathBuf>> {
     let dir = out.join("plots");
-    let mut files = Vec::new();
+    let mut files = vec![
+        trajectories(&dir, r, label_dirs)?,
+        steering(&dir, r, out, drives)?,
+        training_curves(&dir, r)?,
+    ];
+    files.extend(closed_loop_maps(&dir, r, out)?);
+    Ok(files)
+}
 
-    // Ground truth vs odometry, one panel per training drive.
+/// `trajectories.png`: ground truth vs odometry, one panel per training drive.
+fn trajectories(dir: &Path, r: &Report, label_dirs: &[PathBuf]) -> anyhow::Result<PathBuf> {
     let (rows, cols) = grid(label_dirs.len());
     #[allow(clippy::cast_possible_truncation)]
     let size = (W, 400 * rows as u32);
-    files.push(png(&dir.join("trajectories.png"), size, |root| {
+    png(&dir.join("trajectories.png"), size, |root| {
         for (area, (ld, (name, _))) in root
             .split_evenly((rows, cols))
             .iter()
@@ -141,16 +149,17 @@ pub fn write_all(
                 .map_err(err)?;
         }
         Ok(())
-    })?);
+    })
+}
 
-    // Steering over time: the first training drive's recorded frames (measured, expert,
-    // pseudo; its extra views share their frame's time and would zigzag) and the test drive
-    // (expert and every model's prediction).
-    files.push(png(&dir.join("steering.png"), (W, 800), |root| {
+/// `steering.png`: steering over time: the first training drive's recorded frames (measured, expert,
+/// pseudo; its extra views share their frame's time and would zigzag) and the test drive
+/// (expert and every model's prediction).
+fn steering(dir: &Path, r: &Report, out: &Path, drives: &[TrainingDrive]) -> anyhow::Result<PathBuf> {
+    png(&dir.join("steering.png"), (W, 800), |root| {
         let panels = root.split_evenly((2, 1));
         if let Some(d) = drives.first() {
             let t0 = d.frames.index.frames.first().map_or(0, |f| f.t_ns);
-            #[allow(clippy::cast_precision_loss)]
             let t = |ns: i64| (ns - t0) as f64 * 1e-9;
             let mut series: Vec<(String, Vec<(f64, f64)>)> = vec![
                 (
@@ -210,16 +219,17 @@ pub fn write_all(
             "steering-wheel angle rad",
             &series,
         )
-    })?);
+    })
+}
 
-    // Training curves.
-    files.push(png(&dir.join("training.png"), (W, 450), |root| {
+/// `training.png`: training loss and validation MSE per epoch.
+fn training_curves(dir: &Path, r: &Report) -> anyhow::Result<PathBuf> {
+    png(&dir.join("training.png"), (W, 450), |root| {
         let panels = root.split_evenly((1, 2));
         let train: Vec<(String, Vec<(f64, f64)>)> = r
             .models
             .iter()
             .map(|m| {
-                #[allow(clippy::cast_precision_loss)]
                 let pts = m
                     .train
                     .history
@@ -233,7 +243,6 @@ pub fn write_all(
             .models
             .iter()
             .map(|m| {
-                #[allow(clippy::cast_precision_loss)]
                 let pts = m
                     .train
                     .history
@@ -245,9 +254,12 @@ pub fn write_all(
             .collect();
         lines(&panels[0], "training loss (scaled targets)", "loss", &train)?;
         lines(&panels[1], "validation MSE (scaled targets)", "MSE", &val)
-    })?);
+    })
+}
 
-    // Closed-loop maps.
+/// `closed-loop-<model>.png`: the map of each closed-loop drive with its infractions.
+fn closed_loop_maps(dir: &Path, r: &Report, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
     let mut drives_cl: Vec<(String, PathBuf)> = r
         .models
         .iter()

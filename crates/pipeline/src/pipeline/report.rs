@@ -124,7 +124,6 @@ fn pooled(report: &Report, predictor: &str, source: &str) -> Option<(f64, usize,
             .iter()
             .filter(|s| s.predictor == predictor && s.source == source)
         {
-            #[allow(clippy::cast_precision_loss)]
             {
                 se += s.mse_rad2 * s.valid as f64;
                 n += s.valid;
@@ -135,7 +134,6 @@ fn pooled(report: &Report, predictor: &str, source: &str) -> Option<(f64, usize,
             }
         }
     }
-    #[allow(clippy::cast_precision_loss)]
     (n > 0).then(|| (se / n as f64, n, (n_d > 0).then(|| se_d / n_d as f64), n_d))
 }
 
@@ -176,7 +174,6 @@ fn spread(values: &[f64]) -> Option<(f64, f64, f64)> {
     if values.is_empty() {
         return None;
     }
-    #[allow(clippy::cast_precision_loss)] // a handful of seeds
     let mean = values.iter().sum::<f64>() / values.len() as f64;
     let (lo, hi) = values
         .iter()
@@ -259,11 +256,41 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 
 /// The markdown report.
 #[must_use]
-#[allow(clippy::too_many_lines)] // one section after another
 pub fn markdown(r: &Report) -> String {
     let mut o = String::new();
+    let networks = networks(r);
+    introduction(&mut o, r);
+    table_i(&mut o, r, &networks);
+    table_ii(&mut o, r, &networks);
+    tables_iii_iv(&mut o, r);
+    table_v(&mut o, r);
+    odometry_and_labels(&mut o, r);
+    training_table(&mut o, r);
+    stage_times(&mut o, &r.stage_times);
+    claims_and_files(&mut o, r);
+    o
+}
+
+/// The frames of every training drive.
+fn training_frames(r: &Report) -> usize {
+    r.labels.iter().map(|(_, l)| l.odometry.frames).sum()
+}
+
+/// Each backbone × conditioning pair of the run, in the order of its first model.
+fn networks(r: &Report) -> Vec<(Backbone, Conditioning)> {
+    let mut networks: Vec<(Backbone, Conditioning)> = Vec::new();
+    for m in &r.models {
+        if !networks.contains(&(m.spec.backbone, m.spec.conditioning)) {
+            networks.push((m.spec.backbone, m.spec.conditioning));
+        }
+    }
+    networks
+}
+
+/// The title, what was run, the code it ran and the units.
+fn introduction(o: &mut String, r: &Report) {
     let c = &r.config;
-    let train_frames: usize = r.labels.iter().map(|(_, l)| l.odometry.frames).sum();
+    let train_frames = training_frames(r);
     let _ = writeln!(o, "# SSIL pipeline report — preset `{}`\n", r.preset);
     let _ = writeln!(
         o,
@@ -311,19 +338,16 @@ pub fn markdown(r: &Report) -> String {
          not the magnitudes.\n"
     );
 
-    // Table I.
+}
+
+/// Table I: open-loop MSE on the test town, with the two baselines and the paper's numbers.
+fn table_i(o: &mut String, r: &Report, networks: &[(Backbone, Conditioning)]) {
     let _ = writeln!(o, "## Table I — open-loop MSE on the test town\n");
     let _ = writeln!(
         o,
         "| network | SIL | SSIL | predicting 0 | per-instruction mean SIL / SSIL | paper A2D2 SIL / SSIL | paper nuScenes SIL / SSIL |\n|---|---|---|---|---|---|---|"
     );
-    let mut networks: Vec<(Backbone, Conditioning)> = Vec::new();
-    for m in &r.models {
-        if !networks.contains(&(m.spec.backbone, m.spec.conditioning)) {
-            networks.push((m.spec.backbone, m.spec.conditioning));
-        }
-    }
-    for &(b, cnd) in &networks {
+    for &(b, cnd) in networks {
         let same = |sp: &ModelSpec| sp.backbone == b && sp.conditioning == cnd;
         let sil = find(r, |sp| same(sp) && sp.supervision == Supervision::Sil);
         let ssil = find(r, |sp| same(sp) && is_main_ssil(sp));
@@ -343,7 +367,10 @@ pub fn markdown(r: &Report) -> String {
         );
     }
 
-    // Table II.
+}
+
+/// Table II: closed loop on the test town, the expert and the per-drive details.
+fn table_ii(o: &mut String, r: &Report, networks: &[(Backbone, Conditioning)]) {
     let _ = writeln!(
         o,
         "\n## Table II — closed loop on the test town (RC % and DS %)\n"
@@ -352,7 +379,7 @@ pub fn markdown(r: &Report) -> String {
         o,
         "| network | RC SIL | RC SSIL | DS SIL | DS SSIL | paper RC SIL / SSIL | paper DS SIL / SSIL |\n|---|---|---|---|---|---|---|"
     );
-    for &(b, cnd) in &networks {
+    for &(b, cnd) in networks {
         let same = |sp: &ModelSpec| sp.backbone == b && sp.conditioning == cnd;
         let sil = find(r, |sp| same(sp) && sp.supervision == Supervision::Sil);
         let ssil = find(r, |sp| same(sp) && is_main_ssil(sp));
@@ -392,15 +419,19 @@ pub fn markdown(r: &Report) -> String {
                 "| expert (reference) | {:.1} | | {:.1} | | | |",
                 e.route_completion_pct, e.driving_score_pct
             );
-            closed_loop_details(&mut o, r, e);
-            training_seeds(&mut o, r);
+            closed_loop_details(o, r, e);
+            training_seeds(o, r);
         }
         None => {
             let _ = writeln!(o, "\nNo closed loop on recorded data: it needs the simulator.");
         }
     }
 
-    // Table III and IV.
+}
+
+/// Tables III (temporal interval k) and IV (predictor).
+fn tables_iii_iv(o: &mut String, r: &Report) {
+    let c = &r.config;
     let _ = writeln!(
         o,
         "\n## Table III — temporal interval k (label MSE against the measured steering; RC / DS of Latent TransFuser + CACA trained on those labels)\n"
@@ -459,6 +490,11 @@ pub fn markdown(r: &Report) -> String {
             paper.2
         );
     }
+}
+
+/// Table V: feature learning.
+fn table_v(o: &mut String, r: &Report) {
+    let c = &r.config;
     let _ = writeln!(o, "\n## Table V — feature learning (closed loop, RC % / DS %)\n");
     match &r.feature_learning {
         Some(f) => {
@@ -487,7 +523,13 @@ pub fn markdown(r: &Report) -> String {
         }
     }
     let _ = writeln!(o);
-    // Odometry and labels.
+}
+
+/// The odometry table, the pseudo labels against the measured steering, the lead and
+/// estimator tables and the degeneracy line.
+fn odometry_and_labels(o: &mut String, r: &Report) {
+    let c = &r.config;
+    let train_frames = training_frames(r);
     let _ = writeln!(o, "## Odometry (h1) against ground truth, per training drive\n");
     let _ = writeln!(
         o,
@@ -531,8 +573,8 @@ pub fn markdown(r: &Report) -> String {
             }
         }
     }
-    lead_table(&mut o, r);
-    estimator_table(&mut o, r);
+    lead_table(o, r);
+    estimator_table(o, r);
     let flagged: usize = r.labels.iter().map(|(_, l)| l.odometry.degenerate).sum();
     let _ = writeln!(
         o,
@@ -547,7 +589,10 @@ pub fn markdown(r: &Report) -> String {
         );
     }
 
-    // Training.
+}
+
+/// One row per trained model.
+fn training_table(o: &mut String, r: &Report) {
     let _ = writeln!(
         o,
         "\n## Training\n\n| model | train / val samples | of them extra views | skipped | perturbed (left out) | epochs | best epoch | val MSE (own labels) | ms/step | resumed |\n|---|---|---|---|---|---|---|---|---|---|"
@@ -572,9 +617,10 @@ pub fn markdown(r: &Report) -> String {
         );
     }
 
-    stage_times(&mut o, &r.stage_times);
+}
 
-    // Findings.
+/// The findings against the paper's claims, and where the files are.
+fn claims_and_files(o: &mut String, r: &Report) {
     let _ = writeln!(o, "\n## Against the paper's claims\n");
     for line in findings(r) {
         let _ = writeln!(o, "- {line}");
@@ -585,7 +631,6 @@ pub fn markdown(r: &Report) -> String {
          predicted steering), `plots/training.png` (training curves), `plots/closed-loop-<model>.png` (map of each drive with its \
          infractions)\n- `report.json`: every number above\n- closed-loop drive for Foxglove: `closed-loop/<first SSIL model>/drive.mcap`"
     );
-    o
 }
 
 /// "Where the time went": per kind of stage, how many ran and how long they took.

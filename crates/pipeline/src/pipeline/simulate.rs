@@ -31,7 +31,6 @@ pub fn stage(runner: &Runner, name: &str, args: &SimulateArgs) -> anyhow::Result
         Ok((runs, files))
     })?;
     let frames: usize = done.summary.iter().map(|r| r.frames).sum();
-    #[allow(clippy::cast_precision_loss)]
     let rc =
         done.summary.iter().map(|r| r.route_completion_pct).sum::<f64>() / done.summary.len().max(1) as f64;
     say(
