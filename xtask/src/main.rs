@@ -383,29 +383,47 @@ fn check_a2d2_calibration(ssil: &Path, file: &Path) -> anyhow::Result<()> {
     let name = file.display();
     let text = std::fs::read_to_string(file).with_context(|| format!("{name}: cannot read"))?;
     let raw: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{name}: not JSON"))?;
-    let identity = serde_json::json!({"origin": [0.0, 0.0, 0.0], "x-axis": [1.0, 0.0, 0.0], "y-axis": [0.0, 1.0, 0.0]});
+    let identity =
+        serde_json::json!({"origin": [0.0, 0.0, 0.0], "x-axis": [1.0, 0.0, 0.0], "y-axis": [0.0, 1.0, 0.0]});
     if raw["vehicle"]["view"] != identity {
         bail!("{name}: vehicle.view is not the identity; this check compares origins directly");
     }
     let v = inspect(ssil, file)?;
     let mut checked = 0;
-    for (group, views) in [("cameras", ["view", "view_"].as_slice()), ("lidars", ["view"].as_slice())] {
-        let sensors = raw[group].as_object().with_context(|| format!("{name}: no `{group}`"))?;
+    for (group, views) in [
+        ("cameras", ["view", "view_"].as_slice()),
+        ("lidars", ["view"].as_slice()),
+    ] {
+        let sensors = raw[group]
+            .as_object()
+            .with_context(|| format!("{name}: no `{group}`"))?;
         for (sensor, entry) in sensors {
             for view in views {
                 let Some(origin) = entry[*view]["origin"].as_array() else {
                     continue;
                 };
-                let key = if *view == "view" { "vehicle_from_sensor" } else { "second_view_vehicle_from_sensor" };
+                let key = if *view == "view" {
+                    "vehicle_from_sensor"
+                } else {
+                    "second_view_vehicle_from_sensor"
+                };
                 let pose = &v[group][sensor][key];
-                let got = pose["translation_m"].as_array().map(Vec::as_slice).unwrap_or_default();
+                let got = pose["translation_m"]
+                    .as_array()
+                    .map(Vec::as_slice)
+                    .unwrap_or_default();
                 let close = got.len() == 3
-                    && got.iter().zip(origin).all(|(a, b)| match (a.as_f64(), b.as_f64()) {
-                        (Some(a), Some(b)) => (a - b).abs() < 1e-9,
-                        _ => false,
-                    });
+                    && got
+                        .iter()
+                        .zip(origin)
+                        .all(|(a, b)| match (a.as_f64(), b.as_f64()) {
+                            (Some(a), Some(b)) => (a - b).abs() < 1e-9,
+                            _ => false,
+                        });
                 if !close {
-                    bail!("{name}: {group}.{sensor}.{view}: inspect put it at {got:?}, the file at {origin:?}");
+                    bail!(
+                        "{name}: {group}.{sensor}.{view}: inspect put it at {got:?}, the file at {origin:?}"
+                    );
                 }
                 checked += 1;
             }
@@ -413,7 +431,9 @@ fn check_a2d2_calibration(ssil: &Path, file: &Path) -> anyhow::Result<()> {
     }
     for key in ["vehicle_from_sensor", "second_view_vehicle_from_sensor"] {
         let axis = &v["cameras"]["front_center"][key]["x_axis_in_vehicle"];
-        let x = axis[0].as_f64().with_context(|| format!("{name}: front_center {key}: no x axis"))?;
+        let x = axis[0]
+            .as_f64()
+            .with_context(|| format!("{name}: front_center {key}: no x axis"))?;
         let off_deg = x.clamp(-1.0, 1.0).acos().to_degrees();
         if off_deg > 3.0 {
             bail!("{name}: front_center {key} looks {off_deg:.2}° off the vehicle's +x ({axis})");

@@ -48,5 +48,6 @@ pub use npy::{NpyArray, NpyData, NpyError, parse_npy};
 pub use npz::{MAX_MEMBER_BYTES, NpzCloud, NpzKeySet, parse_npz};
 pub use sidecar::{CameraFrame, parse_camera_frame};
 pub use view::{
-    CameraConfig, MIN_AXIS_NORM, SensorConfig, SensorKind, SensorPose, View, parse_cams_lidars, transform_from_to,
+    CameraConfig, MIN_AXIS_NORM, SensorConfig, SensorKind, SensorPose, View, parse_cams_lidars,
+    transform_from_to,
 };

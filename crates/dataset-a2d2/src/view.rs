@@ -197,13 +197,23 @@ impl SensorConfig {
             Ok(())
         };
         for (name, camera) in &self.cameras {
-            push(&camera.view, format!("cameras.{name}.view"), name, SensorKind::Camera)?;
+            push(
+                &camera.view,
+                format!("cameras.{name}.view"),
+                name,
+                SensorKind::Camera,
+            )?;
             let second = camera
                 .second_view
                 .as_ref()
                 .and_then(|v| View::deserialize(v).ok());
             if let Some(second) = second {
-                push(&second, format!("cameras.{name}.view_"), name, SensorKind::CameraSecondView)?;
+                push(
+                    &second,
+                    format!("cameras.{name}.view_"),
+                    name,
+                    SensorKind::CameraSecondView,
+                )?;
             }
         }
         for (name, view) in &self.lidars {
@@ -361,31 +371,52 @@ mod tests {
           }
         }"#;
         let cfg = parse_cams_lidars(text).expect("valid");
-        assert_eq!(cfg.cameras["front_center"].cam_matrix.map(|m| m[0][2]), Some(960.0));
+        assert_eq!(
+            cfg.cameras["front_center"].cam_matrix.map(|m| m[0][2]),
+            Some(960.0)
+        );
         let poses = cfg.sensor_poses().expect("valid");
         let fields: Vec<&str> = poses.iter().map(|p| p.field.as_str()).collect();
         assert_eq!(
             fields,
-            ["cameras.front_center.view", "cameras.front_center.view_", "cameras.rear_center.view", "lidars.top.view"]
+            [
+                "cameras.front_center.view",
+                "cameras.front_center.view_",
+                "cameras.rear_center.view",
+                "lidars.top.view"
+            ]
         );
         assert_eq!(poses[1].kind, SensorKind::CameraSecondView);
         // In the vehicle view's axes (x along the car's y): the camera sits at (0, -1, 1) and
         // looks along the vehicle's -y.
         let front = poses[0].vehicle_from_sensor;
-        assert_relative_eq!(front * Point3::origin(), Point3::new(0.0, -1.0, 1.0), epsilon = 1e-12);
+        assert_relative_eq!(
+            front * Point3::origin(),
+            Point3::new(0.0, -1.0, 1.0),
+            epsilon = 1e-12
+        );
         assert_relative_eq!(front * Vector3::x(), -Vector3::y(), epsilon = 1e-12);
         // The second view is 1° of yaw from the first.
-        let angle = poses[0].vehicle_from_sensor.rotation.angle_to(&poses[1].vehicle_from_sensor.rotation);
+        let angle = poses[0]
+            .vehicle_from_sensor
+            .rotation
+            .angle_to(&poses[1].vehicle_from_sensor.rotation);
         assert_relative_eq!(angle.to_degrees(), 1.0, epsilon = 1e-4);
         let lidar = poses[3].vehicle_from_sensor;
-        assert_relative_eq!(lidar * Point3::origin(), Point3::new(0.0, 0.0, 1.1), epsilon = 1e-12);
+        assert_relative_eq!(
+            lidar * Point3::origin(),
+            Point3::new(0.0, 0.0, 1.1),
+            epsilon = 1e-12
+        );
         // A degenerate second view is an error naming it.
         let bad = text.replace(r#""x-axis": [0.9998477, 0.0174524, 0]"#, r#""x-axis": [0, 0, 0]"#);
         assert!(
             parse_cams_lidars(&bad)
                 .expect("valid JSON")
                 .sensor_poses()
-                .is_err_and(|e| e.to_string().starts_with("field `cameras.front_center.view_.x-axis`"))
+                .is_err_and(|e| e
+                    .to_string()
+                    .starts_with("field `cameras.front_center.view_.x-axis`"))
         );
     }
 

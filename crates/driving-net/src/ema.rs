@@ -141,6 +141,9 @@ mod tests {
             .var_builder()
             .get_with_hints((2, 3), "v", candle_nn::Init::Const(0.0))
             .expect("created");
-        assert!(e.update(&other).is_err_and(|err| err.to_string().contains("no variable v")));
+        assert!(
+            e.update(&other)
+                .is_err_and(|err| err.to_string().contains("no variable v"))
+        );
     }
 }

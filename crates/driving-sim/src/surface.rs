@@ -361,10 +361,7 @@ impl SurfaceMap {
             return None;
         }
         let rel = p - self.origin;
-        #[allow(
-            clippy::cast_possible_truncation,
-            clippy::cast_sign_loss
-        )]
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         // non-negative; clamped into the block against rounding at its far edge
         let (fx, fy) = (
             (((rel.x - cx as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),

@@ -211,9 +211,9 @@ fn sensor_config_summary(config: &dataset_a2d2::SensorConfig) -> Result<Value, d
             }
             SensorKind::Camera => {
                 let c = &config.cameras[&pose.name];
-                let intrinsics = c.cam_matrix.map(|m| {
-                    json!({ "fx_px": m[0][0], "fy_px": m[1][1], "cx_px": m[0][2], "cy_px": m[1][2] })
-                });
+                let intrinsics = c.cam_matrix.map(
+                    |m| json!({ "fx_px": m[0][0], "fy_px": m[1][1], "cx_px": m[0][2], "cy_px": m[1][2] }),
+                );
                 cameras.insert(
                     pose.name,
                     json!({

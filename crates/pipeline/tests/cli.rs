@@ -1281,7 +1281,12 @@ fn inspect_prints_every_a2d2_sensor_in_the_vehicle_frame() {
     let cam = &v["cameras"]["front_center"];
     let num = |v: &serde_json::Value| v.as_f64().unwrap();
     let pose = &cam["vehicle_from_sensor"];
-    for (got, want) in pose["translation_m"].as_array().unwrap().iter().zip([1.7, 0.0, 0.9]) {
+    for (got, want) in pose["translation_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip([1.7, 0.0, 0.9])
+    {
         assert!((num(got) - want).abs() < 1e-12, "{pose}");
     }
     assert!((num(&pose["roll_pitch_yaw_deg"][2]) - 2.0).abs() < 1e-9, "{pose}");
@@ -1290,8 +1295,14 @@ fn inspect_prints_every_a2d2_sensor_in_the_vehicle_frame() {
     assert_eq!(cam["resolution"][0], 1920);
     assert_eq!(cam["tstamp_delay_us"], 25000);
     let lidar = &v["lidars"]["front_center"]["vehicle_from_sensor"];
-    assert!((num(&lidar["x_axis_in_vehicle"][1]) + 1.0).abs() < 1e-12, "{lidar}");
-    assert!((num(&lidar["roll_pitch_yaw_deg"][2]) + 90.0).abs() < 1e-9, "{lidar}");
+    assert!(
+        (num(&lidar["x_axis_in_vehicle"][1]) + 1.0).abs() < 1e-12,
+        "{lidar}"
+    );
+    assert!(
+        (num(&lidar["roll_pitch_yaw_deg"][2]) + 90.0).abs() < 1e-9,
+        "{lidar}"
+    );
 
     // A JSON file that is not a sensor configuration names the file and what is missing.
     let bad = dir.file("cams_lidars_broken.json", r#"{"vehicle": {}}"#);

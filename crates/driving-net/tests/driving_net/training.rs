@@ -274,10 +274,16 @@ fn the_moving_average_is_validated_saved_and_resumed() {
     assert_eq!(tensor_bits(resumed.averaged_model_tensors().unwrap()), averaged);
     // model.safetensors holds the average, and best.safetensors the validated (averaged)
     // weights: loading it reproduces the best epoch's validation MSE.
-    assert_eq!(bits(&Model::load(&dir.join("model.safetensors")).unwrap()), averaged);
+    assert_eq!(
+        bits(&Model::load(&dir.join("model.safetensors")).unwrap()),
+        averaged
+    );
     let (_, best_mse) = report.best.unwrap();
     let again = evaluate_mse(&Model::load(&dir.join("best.safetensors")).unwrap(), &val, 8).unwrap();
-    assert!((again - best_mse).abs() <= 1e-9 * best_mse.max(1.0), "{again} vs {best_mse}");
+    assert!(
+        (again - best_mse).abs() <= 1e-9 * best_mse.max(1.0),
+        "{again} vs {best_mse}"
+    );
     // The raw weights go on in the trainer's model.
     assert_eq!(bits(resumed.model()), bits(plain.model()));
 }

@@ -337,7 +337,6 @@ fn introduction(o: &mut String, r: &Report) {
          (A2D2, nuScenes) and CARLA with its own units and scale; compare the *relations* (SSIL vs SIL, k, predictor), \
          not the magnitudes.\n"
     );
-
 }
 
 /// Table I: open-loop MSE on the test town, with the two baselines and the paper's numbers.
@@ -366,7 +365,6 @@ fn table_i(o: &mut String, r: &Report, networks: &[(Backbone, Conditioning)]) {
             paper.map_or("—".into(), |p| format!("{} / {}", p.0[2], p.0[3])),
         );
     }
-
 }
 
 /// Table II: closed loop on the test town, the expert and the per-drive details.
@@ -426,7 +424,6 @@ fn table_ii(o: &mut String, r: &Report, networks: &[(Backbone, Conditioning)]) {
             let _ = writeln!(o, "\nNo closed loop on recorded data: it needs the simulator.");
         }
     }
-
 }
 
 /// Tables III (temporal interval k) and IV (predictor).
@@ -588,7 +585,6 @@ fn odometry_and_labels(o: &mut String, r: &Report) {
              town (tunnel, open field)."
         );
     }
-
 }
 
 /// One row per trained model.
@@ -616,7 +612,6 @@ fn training_table(o: &mut String, r: &Report) {
                 .map_or("no".into(), |s| format!("from step {s}"))
         );
     }
-
 }
 
 /// The findings against the paper's claims, and where the files are.
