@@ -113,6 +113,7 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
         route_length_m,
         episodes: vec![(weather, args.seed)],
         stall_time_s: args.stall_time_s,
+        episodes_in_turn: false,
     };
     let (summary, _) = drive::run(
         &plan,

@@ -339,6 +339,11 @@ pub struct ClosedLoopSettings {
     /// drive: separates "cannot drive" from "cannot generalise".
     #[serde(default)]
     pub training_town_diagnostic: bool,
+    /// How many routes the diagnostic drives, each once, in the training weathers by turns
+    /// (default: `routes` × the number of training weathers, as many drives as the test town
+    /// has routes per weather times those weathers).
+    #[serde(default)]
+    pub diagnostic_routes: Option<usize>,
     /// End a drive whose route completion has not grown for this long, seconds, as `stalled`
     /// (default: never; the CARLA criteria alone, route timeout and 180 s blocked, end it).
     /// The simulator's crash model stops the car where it hit and keeps it there, so a car
@@ -406,6 +411,7 @@ impl PipelineConfig {
                     route_length_m: Some([40.0, 100.0]),
                     weathers: Some(vec!["overcast_dusk".into(), "clear_noon".into()]),
                     training_town_diagnostic: true,
+                    diagnostic_routes: None,
                     stall_time_s: Some(10.0),
                 },
                 data: DataSettings::default(),
@@ -455,6 +461,7 @@ impl PipelineConfig {
                     route_length_m: Some([150.0, 300.0]),
                     weathers: None,
                     training_town_diagnostic: true,
+                    diagnostic_routes: None,
                     stall_time_s: Some(20.0),
                 },
                 data: DataSettings::default(),
@@ -517,6 +524,7 @@ impl PipelineConfig {
                         route_length_m: None,
                         weathers: None,
                         training_town_diagnostic: true,
+                        diagnostic_routes: None,
                         stall_time_s: None,
                     },
                     data: DataSettings::default(),

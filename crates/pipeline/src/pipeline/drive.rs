@@ -107,6 +107,10 @@ pub struct EvalPlan {
     pub route_length_m: Option<[f64; 2]>,
     /// One episode per (weather, seed).
     pub episodes: Vec<(String, u64)>,
+    /// `false`: every route is driven in every episode. `true`: route `i` is driven once, in
+    /// episode `i mod episodes` (its `i`-th route there), so `routes` drives cover as many
+    /// places as there are drives and the episodes take turns.
+    pub episodes_in_turn: bool,
     /// End a drive whose route completion has not grown for this long, seconds, as `stalled`
     /// (`None`: only the CARLA criteria end it).
     pub stall_time_s: Option<f64>,
@@ -256,20 +260,31 @@ pub fn run(
     ))
 }
 
-/// Every (route, town, weather, seed) of `plan`, episode by episode.
+/// Every (route, town, weather, seed) of `plan`: episode by episode, or with
+/// [`EvalPlan::episodes_in_turn`] route by route, each in the next episode.
 fn drives_of<'w>(
     plan: &EvalPlan,
     worlds: &'w [(World, String, u64)],
 ) -> anyhow::Result<Vec<(driving_sim::Route, &'w World, String, u64)>> {
     let mut drives = Vec::new();
-    for (world, weather, seed) in worlds {
+    for (k, (world, weather, seed)) in worlds.iter().enumerate() {
         let routes = match plan.route_length_m {
             Some(len) => world.evaluation_routes_with(plan.routes, len)?,
             None => world.evaluation_routes()?.into_iter().take(plan.routes).collect(),
         };
-        drives.extend(routes.into_iter().map(|r| (r, world, weather.clone(), *seed)));
+        drives.extend(
+            routes
+                .into_iter()
+                .enumerate()
+                .filter(|(i, _)| !plan.episodes_in_turn || i % worlds.len() == k)
+                .map(|(i, r)| (i, (r, world, weather.clone(), *seed))),
+        );
     }
-    Ok(drives)
+    // Route order: the drives of one route set stay together, in turn by route index.
+    if plan.episodes_in_turn {
+        drives.sort_by_key(|(i, _)| *i);
+    }
+    Ok(drives.into_iter().map(|(_, d)| d).collect())
 }
 
 /// Where one route is driven: the town (built with the episode's seed) and the weather.
@@ -455,6 +470,47 @@ mod tests {
 
     use super::*;
 
+    #[test]
+    fn episodes_in_turn_drive_each_route_once_in_the_next_weather() {
+        let spec = town_spec("town01").unwrap();
+        let weathers = ["clear_noon", "wet_cloudy"];
+        let worlds: Vec<_> = weathers
+            .iter()
+            .map(|w| (World::new(&spec, 1).unwrap(), (*w).to_owned(), 1))
+            .collect();
+        let mut plan = EvalPlan {
+            town: "town01".into(),
+            routes: 5,
+            route_length_m: Some([100.0, 200.0]),
+            episodes: weathers.iter().map(|w| ((*w).to_owned(), 1)).collect(),
+            stall_time_s: None,
+            episodes_in_turn: false,
+        };
+        let every: Vec<_> = drives_of(&plan, &worlds).unwrap();
+        assert_eq!(every.len(), 10);
+        plan.episodes_in_turn = true;
+        let in_turn = drives_of(&plan, &worlds).unwrap();
+        let got: Vec<&str> = in_turn.iter().map(|d| d.2.as_str()).collect();
+        assert_eq!(
+            got,
+            [
+                "clear_noon",
+                "wet_cloudy",
+                "clear_noon",
+                "wet_cloudy",
+                "clear_noon"
+            ]
+        );
+        // Route i is the i-th route of its episode: five different routes, one drive each.
+        for (i, d) in in_turn.iter().enumerate() {
+            let same = &every[(i % 2) * 5 + i];
+            assert_eq!(d.0.length_m().to_bits(), same.0.length_m().to_bits(), "route {i}");
+        }
+        let lengths: std::collections::BTreeSet<u64> =
+            in_turn.iter().map(|d| d.0.length_m().to_bits()).collect();
+        assert_eq!(lengths.len(), 5, "five distinct routes");
+    }
+
     /// The routes run at once over the pool; each must score exactly as when driven alone.
     #[test]
     fn routes_driven_at_once_score_as_when_driven_one_by_one() {
@@ -471,6 +527,7 @@ mod tests {
                 .map(|s| (weathers[s as usize % weathers.len()].clone(), s))
                 .collect(),
             stall_time_s: Some(3.0),
+            episodes_in_turn: false,
         };
         let policy = Policy {
             model: Model::new(&NetConfig::pilotnet_cpu(ConditioningConfig::Selection), 7).unwrap(),

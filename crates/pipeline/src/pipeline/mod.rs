@@ -709,21 +709,22 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
         route_length_m: c.route_length_m,
         episodes: weathers.into_iter().zip(cfg.seed..).collect(),
         stall_time_s: c.stall_time_s,
+        episodes_in_turn: false,
     };
     let diagnostic = match (c.training_town_diagnostic, cfg.simulate.train_towns.first()) {
         (true, Some(town)) => {
             let world = World::new(&town_spec(town)?, cfg.seed)?;
+            // Every weather it was trained in, with the same seed as its training drives (so
+            // the same town layout), taking turns route by route: as many different routes as
+            // drives, since one failed junction would otherwise cost a route in every weather.
+            let weathers = crate::simulate_cmd::drive_weathers(&world, cfg.simulate.routes_per_town);
             Some(EvalPlan {
                 town: town.clone(),
-                routes: c.routes,
+                routes: c.diagnostic_routes.unwrap_or(c.routes * weathers.len()),
                 route_length_m: c.route_length_m,
-                // Every weather it was trained in, one route set each, with the same seed as
-                // its training drives (so the same town layout).
-                episodes: crate::simulate_cmd::drive_weathers(&world, cfg.simulate.routes_per_town)
-                    .into_iter()
-                    .map(|w| (w, cfg.seed))
-                    .collect(),
+                episodes: weathers.into_iter().map(|w| (w, cfg.seed)).collect(),
                 stall_time_s: c.stall_time_s,
+                episodes_in_turn: true,
             })
         }
         _ => None,
