@@ -1,5 +1,6 @@
 //! Labels per second on a 100 000-pose trajectory (a slalom of arcs), Ackermann and PID.
 #![allow(missing_docs)]
+#![expect(clippy::cast_possible_wrap, reason = "timestamps from small frame indices")]
 
 use std::hint::black_box;
 

@@ -296,7 +296,10 @@ fn anchors(timestamps: Option<&[Timestamp]>, n: usize, lag_s: f64) -> Result<Vec
     }
     let ts = timestamps
         .ok_or_else(|| LabelError::InvalidConfig(format!("lag_s = {lag_s} needs a trajectory with times")))?;
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "lag_s is finite and ≥ 0 (validated): seconds of lag lie far inside i64 nanoseconds"
+    )]
     let lag_ns = (lag_s * 1e9).round() as i64;
     let half_last_ns = match ts {
         [.., a, b] => (*b - *a) / 2,

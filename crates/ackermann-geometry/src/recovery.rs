@@ -183,6 +183,7 @@ mod tests {
                 )
             })
             .collect();
+        #[expect(clippy::cast_possible_wrap, reason = "a small frame count of the test")]
         let times = (0..n).map(|i| Timestamp(i as i64 * 100_000_000)).collect();
         Trajectory::new(poses, Some(times)).expect("trajectory")
     }

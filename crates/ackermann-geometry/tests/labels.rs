@@ -1,5 +1,6 @@
 //! Closed-form checks of the Ackermann and PID labellers on generated trajectories.
 #![allow(missing_docs, clippy::unwrap_used)]
+#![expect(clippy::cast_possible_wrap, reason = "timestamps from small frame indices")]
 
 use ackermann_geometry::{
     AckermannConfig, AimPoint, CurvatureForm, Estimator, Label, LabelStatus, PidConfig, VehicleParams,

@@ -82,6 +82,10 @@ impl ModuleSelection {
         let mut position = vec![0u32; b];
         let mut next = 0u32;
         for (c, branch) in self.branches.iter().enumerate() {
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "a sample index of the batch: far fewer than 2^32 samples"
+            )]
             let rows: Vec<u32> = (0..b)
                 .filter(|&i| instructions[i] == c)
                 .map(|i| i as u32)

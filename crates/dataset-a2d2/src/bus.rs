@@ -133,7 +133,7 @@ fn time_us(n: &Number, signal: &str, index: usize) -> Result<i64, A2d2Error> {
     }
     let secs = n.as_f64().filter(|s| s.is_finite() && n.as_u64().is_none());
     match secs.map(|s| (s * 1e6).round()) {
-        #[allow(clippy::cast_possible_truncation)] // range-checked
+        #[expect(clippy::cast_possible_truncation, reason = "range-checked")]
         Some(us) if us.abs() < 9.2e18 => Ok(us as i64),
         _ => Err(A2d2Error::field(
             format!("{signal}.values[{index}][0]"),

@@ -118,7 +118,10 @@ pub fn cloud_to_vehicle(
     };
     let pick = |i: &usize| keep[*i];
     let kept: Vec<usize> = (0..n).filter(pick).collect();
-    #[allow(clippy::cast_possible_truncation)] // f64 → f32 on purpose: single-precision data
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: single-precision data"
+    )]
     let points: Vec<[f32; 3]> = kept
         .iter()
         .map(|&i| {
@@ -128,11 +131,17 @@ pub fn cloud_to_vehicle(
         .collect();
     let t = Timestamp::from_micros(sidecar.cam_tstamp_us);
     let mut scan = LidarScan::new(Some(t), points, AxisConvention::Ssil)?;
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: single-precision intensities"
+    )]
     if let Some(r) = &cloud.reflectance {
         scan = scan.with_intensity(kept.iter().map(|&i| r[i] as f32).collect())?;
     }
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: time offsets within one sweep, single precision"
+    )]
     if let Some(rt) = &cloud.rectime_us {
         let dt = |us: i64| ((i128::from(us) - i128::from(sidecar.cam_tstamp_us)) as f64 * 1e-6) as f32;
         scan = scan.with_time_offset_s(kept.iter().map(|&i| dt(rt[i])).collect())?;
@@ -425,6 +434,10 @@ mod tests {
 
     #[test]
     fn png_decodes_to_rgb() {
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "pixel coordinates of a 3 × 2 image"
+        )]
         let img = image::RgbImage::from_fn(3, 2, |x, y| image::Rgb([x as u8, y as u8, 9]));
         let mut bytes = std::io::Cursor::new(Vec::new());
         img.write_to(&mut bytes, image::ImageFormat::Png).expect("encode");

@@ -80,7 +80,11 @@ impl DeadReckoning {
             return None;
         }
         let offset = (i128::from(t_us) - i128::from(self.start_us)) as f64 / self.step_us as f64;
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // in 0..len by the check
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "in 0..len by the check"
+        )]
         let k = (offset.floor() as usize).min(self.states.len() - 1);
         let w = offset - k as f64;
         let a = self.states[k];

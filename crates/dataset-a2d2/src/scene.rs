@@ -181,7 +181,7 @@ fn dead_reckon(bus: &BusSignals, frames: &[FrameRecord], config: &A2d2Config) ->
     let (s0, s1) = bus.span_us("vehicle_speed")?;
     let (w0, w1) = bus.span_us("angular_velocity_omega_z")?;
     let horizon_us = (config.instruction.horizon_s * 1e6).round();
-    #[allow(clippy::cast_possible_truncation)] // clamped to ±1e15 µs (31 years)
+    #[expect(clippy::cast_possible_truncation, reason = "clamped to ±1e15 µs (31 years)")]
     let horizon_us = horizon_us.clamp(0.0, 1e15) as i64;
     let start = first.max(s0).max(w0);
     let end = last.saturating_add(horizon_us).min(s1).min(w1);
@@ -197,7 +197,7 @@ fn dead_reckon(bus: &BusSignals, frames: &[FrameRecord], config: &A2d2Config) ->
 fn instruction_at(dr: &DeadReckoning, t_us: i64, config: &A2d2Config) -> Option<Instruction> {
     let now = dr.world_from_vehicle(t_us)?;
     let horizon_us = (config.instruction.horizon_s * 1e6).round();
-    #[allow(clippy::cast_possible_truncation)] // clamped
+    #[expect(clippy::cast_possible_truncation, reason = "clamped")]
     let target = t_us.saturating_add(horizon_us.clamp(0.0, 1e15) as i64);
     let future = dr.world_from_vehicle(target.min(dr.end_us()))?;
     config.instruction.classify(&now, &future)

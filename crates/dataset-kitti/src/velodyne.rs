@@ -57,7 +57,7 @@ pub fn correct_vertical_angle(scan: LidarScan, offset_rad: f64) -> Result<LidarS
             // In the vertical plane through p: rotate (rho, z) by +offset.
             let (rho2, z2) = (rho * c - z * s, rho * s + z * c);
             let k = rho2 / rho;
-            #[allow(clippy::cast_possible_truncation)] // back to the scan's f32
+            #[expect(clippy::cast_possible_truncation, reason = "back to the scan's f32")]
             [(x * k) as f32, (y * k) as f32, z2 as f32]
         })
         .collect();
@@ -69,6 +69,10 @@ mod tests {
     use super::*;
 
     #[test]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "the expected values are computed in f64 and compared in the scan's f32"
+    )]
     fn vertical_correction_raises_points_by_the_offset() {
         let scan = LidarScan::new(
             None,

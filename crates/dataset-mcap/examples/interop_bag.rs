@@ -11,6 +11,11 @@
 //! ```
 
 #![allow(clippy::print_stdout, reason = "an example reports what it wrote")]
+#![expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_possible_wrap,
+    reason = "the example builds timestamps and pixel bytes from small known counts"
+)]
 
 use std::f64::consts::FRAC_PI_2;
 use std::path::PathBuf;

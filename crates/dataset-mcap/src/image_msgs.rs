@@ -235,6 +235,10 @@ mod tests {
     }
 
     fn sample() -> RgbImage {
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "pixel coordinates of a 4 × 3 image"
+        )]
         RgbImage::from_fn(4, 3, |x, y| image::Rgb([x as u8 * 60, y as u8 * 80, 7]))
     }
 

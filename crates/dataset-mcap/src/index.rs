@@ -398,6 +398,10 @@ where
             });
         }
         // Bounded by the bytes that remain in the file and by the limit.
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "at most limits.max_record_bytes and the bytes left in the file (checked above)"
+        )]
         body.resize(len as usize, 0);
         read_exact(source, &mut r, &mut body)?;
         match opcode {
@@ -486,6 +490,10 @@ fn for_each_chunk_record(
             body.len()
         )));
     }
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "at most body.len() (checked just above)"
+    )]
     let header_len = header_len as usize;
     let compressed_size = le_u64(body, header_len - 8);
     let room = (body.len() - header_len) as u64;
@@ -504,6 +512,10 @@ fn for_each_chunk_record(
         });
     }
     // Feed the reader one chunk record without any padding after the compressed data.
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "compressed_size is at most the record's remaining bytes, a usize (checked above)"
+    )]
     let used = header_len + compressed_size as usize;
     let mut input = Vec::with_capacity(9);
     input.push(op::CHUNK);
@@ -634,6 +646,10 @@ fn read_record(
             limit: limits.max_record_bytes,
         });
     }
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "at most limits.max_record_bytes and the bytes left in the file (checked above)"
+    )]
     let mut body = vec![0u8; len as usize];
     read_exact(source, &mut r, &mut body)?;
     Ok(body)

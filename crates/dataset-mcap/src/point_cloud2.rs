@@ -151,6 +151,10 @@ pub fn cloud_from_scan(header: Header, scan: &LidarScan) -> Result<PointCloud2, 
     let mut next = 0u32;
     let mut push = |name: &str, datatype: u8, fields: &mut Vec<PointField>| {
         // Natural alignment; every size here divides 4.
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "a datatype's size: 1, 2, 4 or 8 bytes"
+        )]
         let size = datatype::size(datatype).map_or(1, |s| s as u32);
         next = next.div_ceil(size) * size;
         fields.push(PointField {
@@ -401,8 +405,20 @@ pub fn scan_from_cloud(
             let value = |col: Column| {
                 read_value(&cloud.data, base + col.offset, col.datatype, big).ok_or_else(overrun)
             };
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: the scan's points are f32"
+            )]
             let p = [value(x)?.0 as f32, value(y)?.0 as f32, value(z)?.0 as f32];
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: the scan's intensities are f32"
+            )]
             let i = intensity.map(value).transpose()?.map(|v| v.0 as f32);
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: the scan's time offsets are f32"
+            )]
             let t = match time.map(value).transpose()? {
                 Some((_, Some(ns))) => Some((ns as f64 * 1e-9) as f32),
                 Some((s, None)) => Some(s as f32),
@@ -418,6 +434,10 @@ pub fn scan_from_cloud(
             if let Some(rc) = ring {
                 let index = row * w + c;
                 let (f, exact) = value(rc)?;
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    reason = "a whole number; `as` saturates, and u16::try_from rejects what is out of range"
+                )]
                 let r = exact
                     .or_else(|| (f.fract() == 0.0).then_some(f as i64))
                     .and_then(|v| u16::try_from(v).ok())

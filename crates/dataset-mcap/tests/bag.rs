@@ -2,6 +2,13 @@
 //! `DrivingDataset` reader with exact values; association; hand-built bags as datasets.md §7
 //! describes; writer errors; truncated and corrupt files.
 
+#![expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    reason = "fixtures build positive timestamps and sequence numbers from small known counts"
+)]
+
 mod common;
 
 use std::collections::BTreeMap;

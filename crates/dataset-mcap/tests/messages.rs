@@ -1,6 +1,12 @@
 //! CDR messages: the golden PointCloud2 bytes, round trips of every type in every encoding,
 //! cloud layouts a real driver may send, and random bytes that must never panic a decoder.
 
+#![expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    reason = "fixtures encode known test values into each field type"
+)]
+
 mod common;
 
 use std::fmt::Debug;

@@ -41,7 +41,11 @@ pub fn parse_pcd_bin(bytes: &[u8]) -> Result<LidarScan, NuscenesError> {
         if !(value.is_finite() && value.fract() == 0.0 && (0.0..=65535.0).contains(&value)) {
             return Err(NuscenesError::PcdRing { index, value });
         }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // whole, in range
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "whole, in range"
+        )]
         ring.push(value as u16);
     }
     Ok(LidarScan::new(None, points, AxisConvention::Ssil)?

@@ -1,6 +1,8 @@
 //! `NuscenesDataset` on tiny trees written to a temporary folder (datasets.md §7 "nuScenes"),
 //! and the split lists in `datasets/nuscenes/`.
 
+#![expect(clippy::cast_possible_wrap, reason = "timestamps from small sample indices")]
+
 mod common;
 
 use std::collections::BTreeSet;

@@ -243,7 +243,11 @@ fn read_ascii(bytes: &[u8], h: &Header) -> Result<Columns, PcdError> {
 
 fn ring_u16(point: usize, value: f64) -> Result<u16, PcdError> {
     if value.fract() == 0.0 && (0.0..=f64::from(u16::MAX)).contains(&value) {
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // checked just above
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "checked just above"
+        )]
         Ok(value as u16)
     } else {
         Err(PcdError::RingValue { point, value })
@@ -278,12 +282,20 @@ fn assemble(mut cols: Columns, h: &Header, axes: AxisConvention) -> Result<PcdCl
             kept.push(p);
         }
     }
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: the scan's points are f32"
+    )]
     let points: Vec<[f32; 3]> = kept
         .iter()
         .map(|&p| [x[p] as f32, y[p] as f32, z[p] as f32])
         .collect();
     let mut timestamp = None;
     let mut offsets = None;
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: time offsets within one sweep, stored as the scan's f32"
+    )]
     if let Some(t) = time.as_ref() {
         let absolute = kept.iter().any(|&p| t[p].abs() > ABSOLUTE_TIME_THRESHOLD_S);
         let mut t0 = 0.0;
@@ -302,6 +314,10 @@ fn assemble(mut cols: Columns, h: &Header, axes: AxisConvention) -> Result<PcdCl
         offsets = Some(kept.iter().map(|&p| (t[p] - t0) as f32).collect::<Vec<f32>>());
     }
     let mut scan = LidarScan::new(timestamp, points, axes)?;
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: the scan's intensities are f32"
+    )]
     if let Some(i) = intensity.as_ref() {
         scan = scan.with_intensity(kept.iter().map(|&p| i[p] as f32).collect())?;
     }

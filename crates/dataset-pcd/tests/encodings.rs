@@ -1,5 +1,10 @@
 //! Exact values from PCD files written in the test in all three encodings.
 
+#![expect(
+    clippy::cast_possible_truncation,
+    reason = "expected values: f64 literals rounded to the scan's f32"
+)]
+
 mod common;
 
 use common::{FIELDS, FieldSpec, columns, compressed_section, file, header, lzf_backref, points};

@@ -213,6 +213,7 @@ mod tests {
                 (-r * (1.0 - yaw.cos()), r * yaw.sin())
             };
             poses.push(world_from_start * planar(x, y, yaw));
+            #[expect(clippy::cast_possible_wrap, reason = "a small frame count of the test")]
             times.push(Timestamp::from_micros(1_532_402_927_647_951 + k as i64 * 500_000));
         }
         Trajectory::new(poses, Some(times)).expect("valid trajectory")

@@ -239,6 +239,10 @@ impl AdamW {
         self.step += 1;
         let c = self.config;
         let t = i32::try_from(self.step).unwrap_or(i32::MAX);
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "f64 → f32 on purpose: the update kernel computes in f32"
+        )]
         let s = StepScalars {
             lr: lr as f32,
             beta1: c.beta1 as f32,

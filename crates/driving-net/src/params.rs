@@ -38,6 +38,10 @@ fn uniform(rng: &mut ChaCha8Rng) -> f64 {
     (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
 }
 
+#[expect(
+    clippy::cast_possible_truncation,
+    reason = "f64 → f32 on purpose: values are drawn in f64 and stored as the network's f32 weights"
+)]
 fn init_values(shape: &Shape, init: Init, seed: u64, name: &str) -> Vec<f32> {
     let n = shape.elem_count();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ fnv1a(name));

@@ -214,6 +214,7 @@ fn below(rng: &mut ChaCha8Rng, n: usize) -> usize {
     loop {
         let r = rng.next_u64();
         if r < zone {
+            #[expect(clippy::cast_possible_truncation, reason = "below n, which came from a usize")]
             return (r % n) as usize;
         }
     }

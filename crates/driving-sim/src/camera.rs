@@ -185,7 +185,11 @@ fn gamma(x: f64) -> f64 {
         return x.powf(1.0 / 2.2);
     }
     let f = x.sqrt() * GAMMA_SAMPLES as f64;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // in 0..GAMMA_SAMPLES
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "in 0..GAMMA_SAMPLES"
+    )]
     let i = (f as usize).min(GAMMA_SAMPLES - 1);
     let lut = &*GAMMA_LUT;
     lut[i] + (lut[i + 1] - lut[i]) * (f - i as f64)
@@ -216,7 +220,11 @@ pub(crate) fn render(
                 for (c, n) in radiance.iter().zip(noise) {
                     let exposed = (c * f64::from(view.weather.exposure) * view.exposure).max(0.0);
                     let level = 255.0 * gamma(exposed) + config.noise_std_levels * n;
-                    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // clamped to 0..=255
+                    #[expect(
+                        clippy::cast_possible_truncation,
+                        clippy::cast_sign_loss,
+                        reason = "clamped to 0..=255"
+                    )]
                     row.push(level.round().clamp(0.0, 255.0) as u8);
                 }
             }
@@ -364,7 +372,11 @@ mod tests {
             .map(|k| {
                 let c =
                     f64::from(albedo[k]) * light[k] * fog + f64::from(weather.sky_horizon[k]) * (1.0 - fog);
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    clippy::cast_sign_loss,
+                    reason = "saturates to 0..=255 like the renderer's clamp"
+                )]
                 let level = (255.0 * (c * f64::from(weather.exposure)).powf(1.0 / 2.2)).round() as u8;
                 level
             })

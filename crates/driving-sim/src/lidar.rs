@@ -252,14 +252,14 @@ impl Sweep {
                                     .get(hit.material as usize)
                                     .map_or(0.3, |m| m.reflectivity),
                             };
-                            #[allow(clippy::cast_possible_truncation)]
+                            #[expect(clippy::cast_possible_truncation, reason = "clamped to 0..=1, stored as the scan's f32")]
                             let intensity = (f64::from(reflectivity) * cos_inc + 0.01 * intensity_noise)
                                 .clamp(0.0, 1.0) as f32;
                             let p = dir_sensor * noisy;
-                            #[allow(clippy::cast_possible_truncation)] // fewer than 65536 beams (validated)
+                            #[expect(clippy::cast_possible_truncation, reason = "fewer than 65536 beams (validated)")]
                             out.push(([p.x as f32, p.y as f32, p.z as f32], intensity, b as u16));
                         }
-                        #[allow(clippy::cast_possible_truncation)]
+                        #[expect(clippy::cast_possible_truncation, reason = "f64 → f32 on purpose: a time offset within one sweep, stored as the scan's f32")]
                         (out, offset_s as f32)
                     })
                     .collect()

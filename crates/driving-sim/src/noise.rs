@@ -103,6 +103,10 @@ pub(crate) fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
     let (xi, yi) = (floor_i64(x), floor_i64(y));
     let (xf, yf) = (xi as f64, yi as f64);
     let (tx, ty) = (smooth(x - xf), smooth(y - yf));
+    #[expect(
+        clippy::cast_sign_loss,
+        reason = "the lattice coordinates' bits are hashed: negative ones wrap on purpose"
+    )]
     let at = |i: i64, j: i64| unit(hash3(seed, i as u64, j as u64));
     let a = at(xi, yi) + (at(xi + 1, yi) - at(xi, yi)) * tx;
     let b = at(xi, yi + 1) + (at(xi + 1, yi + 1) - at(xi, yi + 1)) * tx;
@@ -111,7 +115,7 @@ pub(crate) fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
 
 /// `x.floor()` as an integer without the libm call that `f64::floor` is on baseline x86-64
 /// (the truncation toward zero is one instruction; it is one too high for negative non-integers).
-#[allow(clippy::cast_possible_truncation)] // town coordinates fit
+#[expect(clippy::cast_possible_truncation, reason = "town coordinates fit")]
 fn floor_i64(x: f64) -> i64 {
     let t = x as i64;
     if (t as f64) > x { t - 1 } else { t }
@@ -197,7 +201,10 @@ mod tests {
         for x in [
             -3.5, -3.0, -2.999, -0.5, -0.0, 0.0, 1e-12, 0.5, 2.0, 7.25, -1e-12, 12345.678,
         ] {
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "the reference for floor_i64: small test values"
+            )]
             let want = f64::floor(x) as i64;
             assert_eq!(floor_i64(x), want, "{x}");
         }

@@ -163,7 +163,7 @@ struct Footprints {
 
 const FOOTPRINT_CELL_M: f64 = 16.0;
 
-#[allow(clippy::cast_possible_truncation)] // town coordinates
+#[expect(clippy::cast_possible_truncation, reason = "town coordinates")]
 fn footprint_cells(lo: V2, hi: V2) -> impl Iterator<Item = (i64, i64)> {
     let f = |v: f64| (v / FOOTPRINT_CELL_M).floor() as i64;
     let (x0, x1, y0, y1) = (f(lo.x), f(hi.x), f(lo.y), f(hi.y));
@@ -570,7 +570,7 @@ pub(crate) fn sidewalk_meshes(spec: &TownSpec, surface: &SurfaceMap, terrain: &T
                 for section in &ring[start..=end] {
                     mesh.vertices.extend_from_slice(section);
                 }
-                #[allow(clippy::cast_possible_truncation)] // at most 13 sections
+                #[expect(clippy::cast_possible_truncation, reason = "at most 13 sections")]
                 let n = (end - start + 1) as u32;
                 for i in 0..n - 1 {
                     let a = 4 * i;

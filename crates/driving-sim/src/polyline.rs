@@ -264,7 +264,11 @@ impl Polyline {
         let mut pts = vec![self.points[0]];
         for i in 0..self.points.len() - 1 {
             let len = self.stations[i + 1] - self.stations[i];
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // positive, small
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "positive, small"
+            )]
             let k = (len / step_m).ceil().max(1.0) as usize;
             for j in 1..=k {
                 let t = j as f64 / k as f64;
@@ -306,7 +310,11 @@ pub(crate) fn arc(a: V2, b: V2, sagitta_right_m: f64, step_m: f64) -> Option<Pol
     let bulge = mid + n_r * s;
     let (ta, tq, tb) = (ang(a), ang(bulge), ang(b));
     let sweep = wrap_angle(tq - ta) + wrap_angle(tb - tq);
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // positive, small
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "positive, small"
+    )]
     let k = ((radius * sweep.abs()) / step_m).ceil().max(2.0) as usize;
     let pts = (0..=k)
         .map(|i| {
@@ -334,7 +342,11 @@ pub(crate) fn connector(p0: V2, d0: V2, p3: V2, d3: V2, step_m: f64) -> Option<P
     };
     let (p1, p2) = (p0 + d0 * h, p3 - d3 * h);
     let approx_len = c + h;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // positive, small
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "positive, small"
+    )]
     let k = (approx_len / step_m).ceil().max(4.0) as usize;
     let pts = (0..=k)
         .map(|i| {

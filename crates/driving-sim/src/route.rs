@@ -191,7 +191,11 @@ pub fn shortest_lanes(graph: &RoadGraph, from: LaneId, to: LaneId) -> Option<Vec
             continue;
         }
         for &m in &graph.lanes[l].successors {
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // millimetres of a town
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "millimetres of a town"
+            )]
             let nd = d + (graph.lanes[m].length_m() * 1000.0) as u64;
             if nd < dist[m] {
                 dist[m] = nd;

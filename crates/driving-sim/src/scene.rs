@@ -48,7 +48,7 @@ impl Tag {
             Self::Traffic(id) => (3, id),
             Self::Ego => (4, 0),
             Self::Object(kind, id) => {
-                #[allow(clippy::cast_possible_truncation)] // six kinds
+                #[expect(clippy::cast_possible_truncation, reason = "six kinds")]
                 let k = KINDS.iter().position(|k| *k == kind).unwrap_or(0) as u8;
                 (10 + k, id)
             }
@@ -62,7 +62,6 @@ impl Tag {
     }
 
     /// The tag and material of a collider's user data.
-    #[allow(clippy::cast_possible_truncation)] // fields were packed from these widths
     pub(crate) fn decode(user_data: u128) -> (Self, u32) {
         let c = (user_data & 0xFF) as u8;
         let id = ((user_data >> 8) & 0xFFFF_FFFF) as u32;
@@ -118,13 +117,16 @@ pub(crate) struct Scene {
 }
 
 /// `f64` → `f32` for rapier.
-#[allow(clippy::cast_possible_truncation)] // world coordinates of a town fit f32 to 0.1 mm
+#[expect(
+    clippy::cast_possible_truncation,
+    reason = "world coordinates of a town fit f32 to 0.1 mm"
+)]
 pub(crate) fn vec3(v: Vector3<f64>) -> Vec3 {
     Vec3::new(v.x as f32, v.y as f32, v.z as f32)
 }
 
 /// nalgebra pose → rapier pose.
-#[allow(clippy::cast_possible_truncation)] // see `vec3`
+#[expect(clippy::cast_possible_truncation, reason = "see `vec3`")]
 pub(crate) fn pose3(p: &Isometry3<f64>) -> Pose3 {
     let q = p.rotation.quaternion();
     Pose3::from_parts(
@@ -139,7 +141,7 @@ pub(crate) fn iso_from_ssil_body(world_from_ssil: &Pose) -> Pose {
     world_from_ssil * AxisConvention::Iso8855.to_from_pose(AxisConvention::Ssil)
 }
 
-#[allow(clippy::cast_possible_truncation)] // yaw of a town object
+#[expect(clippy::cast_possible_truncation, reason = "yaw of a town object")]
 fn yaw_quat(yaw: f64) -> Quat {
     Quat::from_rotation_z(yaw as f32)
 }
@@ -196,11 +198,14 @@ impl Scene {
         }
         // Static objects.
         for o in parts.objects {
-            #[allow(clippy::cast_possible_truncation)] // fewer than 2^32 materials
+            #[expect(clippy::cast_possible_truncation, reason = "fewer than 2^32 materials")]
             let mat = materials.len() as u32;
             materials.push(o.material);
             let centre = vec3(o.centre_m);
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: rapier's shapes are f32 (sizes of town objects)"
+            )]
             let builder = match o.shape {
                 Shape::Box(h) => ColliderBuilder::cuboid(h[0] as f32, h[1] as f32, h[2] as f32)
                     .position(Pose3::from_parts(centre, yaw_quat(o.yaw_rad))),
@@ -224,7 +229,10 @@ impl Scene {
             b.ground_clearance_m + box_h,
         ];
         let ego_body = physics.insert_body(RigidBodyBuilder::kinematic_position_based());
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "f64 → f32 on purpose: rapier's shapes are f32 (the ego's box)"
+        )]
         let ego_collider = physics.insert_collider(
             ColliderBuilder::cuboid(
                 ego_half_extents_m[0] as f32,
@@ -238,7 +246,10 @@ impl Scene {
         // Traffic.
         let mut traffic_bodies = Vec::with_capacity(traffic_paint.len());
         for (i, paint) in traffic_paint.iter().enumerate() {
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "at most 200 cars (validated) and fewer than 2^32 materials"
+            )]
             let (id, mat) = (i as u32, materials.len() as u32);
             materials.push(Material {
                 albedo: *paint,
@@ -247,7 +258,10 @@ impl Scene {
             });
             let body = physics.insert_body(RigidBodyBuilder::kinematic_position_based());
             for (offset, half) in car_parts() {
-                #[allow(clippy::cast_possible_truncation)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    reason = "f64 → f32 on purpose: rapier's shapes are f32 (a car's parts)"
+                )]
                 let c = ColliderBuilder::cuboid(half[0] as f32, half[1] as f32, half[2] as f32)
                     .translation(vec3(Vector3::from(offset)))
                     .user_data(Tag::Traffic(id).user_data(mat));
@@ -286,7 +300,10 @@ impl Scene {
         let ground = self.terrain.ray_hit(origin, dir, max_t);
         let limit = ground.map_or(max_t, |g| g.0);
         let ray = Ray::new(vec3(*origin), vec3(*dir));
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "f64 → f32 on purpose: rapier casts rays in f32 (a distance in metres)"
+        )]
         if let Some((handle, toi)) = qp.cast_ray(&ray, limit as f32, true)
             && let Some(c) = self.physics.colliders.get(handle)
             && let Some(hit) =
@@ -348,7 +365,10 @@ impl Scene {
         let iso = iso_from_ssil_body(world_from_ego_ssil);
         let centre = iso * nalgebra::Point3::from(Vector3::from(self.ego_box_offset_m));
         let pose = Isometry3::from_parts(nalgebra::Translation3::from(centre.coords), iso.rotation);
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "f64 → f32 on purpose: rapier's shapes are f32 (the ego's box)"
+        )]
         let shape = rapier3d::parry::shape::Cuboid::new(Vec3::new(
             self.ego_half_extents_m[0] as f32,
             self.ego_half_extents_m[1] as f32,

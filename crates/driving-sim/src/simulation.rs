@@ -208,7 +208,7 @@ impl<'w> Simulation<'w> {
             .iter()
             .map(|c| {
                 let cars = world.palette.cars;
-                #[allow(clippy::cast_possible_truncation)] // an index into a short list
+                #[expect(clippy::cast_possible_truncation, reason = "an index into a short list")]
                 let i =
                     (hash3(world.seed, Stream::Traffic as u64, u64::from(c.id)) % cars.len() as u64) as usize;
                 cars[i]

@@ -167,7 +167,7 @@ impl SurfaceMap {
             for k in 0..pts.len() - 1 {
                 let (a, b) = (pts[k], pts[k + 1]);
                 let len = (b - a).norm();
-                #[allow(clippy::cast_possible_truncation)] // strips of a town fit in u32
+                #[expect(clippy::cast_possible_truncation, reason = "strips of a town fit in u32")]
                 segments.push(Segment {
                     a,
                     b,
@@ -188,7 +188,11 @@ impl SurfaceMap {
         let reach = strips.iter().map(|s| s.half_width_m).fold(0.0, f64::max) + sidewalk_width_m + 0.5;
         let origin = lo - V2::new(reach + CELL_M, reach + CELL_M);
         let span = hi - origin + V2::new(reach + CELL_M, reach + CELL_M);
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // positive, bounded by the town
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "positive, bounded by the town"
+        )]
         let (nx, ny) = (
             ((span.x / CELL_M).ceil() as usize).max(1),
             ((span.y / CELL_M).ceil() as usize).max(1),
@@ -199,7 +203,7 @@ impl SurfaceMap {
             let (c0, c1) = Self::cell_range_of(origin, nx, ny, seg.lo, seg.hi, own_reach);
             for cy in c0.1..=c1.1 {
                 for cx in c0.0..=c1.0 {
-                    #[allow(clippy::cast_possible_truncation)] // segments of a town fit in u32
+                    #[expect(clippy::cast_possible_truncation, reason = "segments of a town fit in u32")]
                     lists[cy * nx + cx].push(i as u32);
                 }
             }
@@ -207,11 +211,17 @@ impl SurfaceMap {
         let mut cell_start = Vec::with_capacity(nx * ny + 1);
         let mut cell_items = Vec::new();
         for l in &lists {
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "items of a town's cells fit in u32"
+            )]
             cell_start.push(cell_items.len() as u32);
             cell_items.extend_from_slice(l);
         }
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "items of a town's cells fit in u32"
+        )]
         cell_start.push(cell_items.len() as u32);
         let mut map = Self {
             strips,
@@ -240,7 +250,7 @@ impl SurfaceMap {
         let mut occupied = Vec::new();
         for (c, b) in fine_block.iter_mut().enumerate() {
             if self.cell_start[c] < self.cell_start[c + 1] {
-                #[allow(clippy::cast_possible_truncation)] // cells of a town fit in u32
+                #[expect(clippy::cast_possible_truncation, reason = "cells of a town fit in u32")]
                 {
                     *b = occupied.len() as u32;
                 }
@@ -305,7 +315,11 @@ impl SurfaceMap {
         }
     }
 
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // clamped to the grid
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "clamped to the grid"
+    )]
     fn cell_range_of(
         origin: V2,
         nx: usize,
@@ -348,7 +362,11 @@ impl SurfaceMap {
         if !(rel.x >= 0.0 && rel.y >= 0.0) {
             return None;
         }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked below
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "non-negative, checked below"
+        )]
         let (cx, cy) = ((rel.x / CELL_M) as usize, (rel.y / CELL_M) as usize);
         (cx < self.nx && cy < self.ny).then_some((cx, cy))
     }
@@ -361,8 +379,11 @@ impl SurfaceMap {
             return None;
         }
         let rel = p - self.origin;
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        // non-negative; clamped into the block against rounding at its far edge
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "non-negative; clamped into the block against rounding at its far edge"
+        )]
         let (fx, fy) = (
             (((rel.x - cx as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),
             (((rel.y - cy as f64 * CELL_M) * (FINE as f64 / CELL_M)) as usize).min(FINE - 1),

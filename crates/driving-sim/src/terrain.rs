@@ -58,7 +58,11 @@ impl Terrain {
     /// The same terrain, sampled over `[lo, hi]` for fast lookups (outside it stays analytic).
     #[must_use]
     pub(crate) fn sampled(mut self, lo: [f64; 2], hi: [f64; 2]) -> Self {
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // positive, bounded by the town
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "positive, bounded by the town"
+        )]
         let (nx, ny) = (
             ((hi[0] - lo[0]) / GRID_STEP_M).ceil().max(1.0) as usize + 1,
             ((hi[1] - lo[1]) / GRID_STEP_M).ceil().max(1.0) as usize + 1,
@@ -69,7 +73,7 @@ impl Terrain {
             for i in 0..nx {
                 let (h, [gx, gy]) =
                     self.analytic(lo[0] + i as f64 * GRID_STEP_M, lo[1] + j as f64 * GRID_STEP_M);
-                #[allow(clippy::cast_possible_truncation)] // metres of height, slopes
+                #[expect(clippy::cast_possible_truncation, reason = "metres of height, slopes")]
                 {
                     heights.push(h as f32);
                     gradients.push([gx as f32, gy as f32]);
@@ -155,7 +159,11 @@ impl Terrain {
         if !(fx >= 0.0 && fy >= 0.0) {
             return None; // also NaN
         }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // non-negative, checked
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "non-negative, checked"
+        )]
         let (i, j) = (fx as usize, fy as usize);
         (i + 1 < g.nx && j + 1 < g.ny).then(|| (g, j * g.nx + i, fx - i as f64, fy - j as f64))
     }

@@ -474,7 +474,10 @@ impl TownSpec {
             .iter()
             .position(|p| *p == spec.appearance.palette)
             .unwrap_or(0);
-        #[allow(clippy::cast_possible_truncation)] // an index into a short list
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "the variant number picks a palette cyclically (usize holds it on the 64-bit targets we build)"
+        )]
         let pick = (own + n as usize) % palettes.len().max(1);
         if let Some(p) = palettes.get(pick) {
             spec.appearance.palette.clone_from(p);

@@ -265,7 +265,7 @@ impl Traffic {
                 last = random_successor(graph, last, &mut rng);
                 plan.push_back(last);
             }
-            #[allow(clippy::cast_possible_truncation)] // at most 200 cars (validated)
+            #[expect(clippy::cast_possible_truncation, reason = "at most 200 cars (validated)")]
             cars.push(Car {
                 id: cars.len() as u32,
                 lane,

@@ -292,7 +292,11 @@ pub fn step_vehicle(
     if dt_s <= 0.0 {
         return;
     }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // small positive count
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "small positive count"
+    )]
     let n = (dt_s / MAX_SUBSTEP_S).ceil().max(1.0) as usize;
     let h = dt_s / n as f64;
     let l = config.params.wheelbase_m;

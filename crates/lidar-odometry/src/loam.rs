@@ -47,7 +47,11 @@ pub fn ring_from_elevation(p: &Point, beams: u16) -> Option<u16> {
         }
         _ => return None,
     };
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // range-checked below
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "range-checked below"
+    )]
     (ring >= 0.0 && ring < f64::from(beams.min(51))).then_some(ring as u16)
 }
 

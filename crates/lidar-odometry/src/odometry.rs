@@ -103,7 +103,11 @@ impl Odometry {
     fn forward_search(&self, source: &[Point], guess: &Pose, axes: spatial::AxisConvention) -> Pose {
         let forward = axes.to_from(spatial::AxisConvention::Ssil).inverse() * Point::y();
         let cfg = &self.config;
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // small positive count
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "small positive count"
+        )]
         let steps = cfg.forward_search_m.floor() as usize;
         let params = RegistrationParams {
             max_correspondence_m: 2.0 * cfg.voxel_size_m,

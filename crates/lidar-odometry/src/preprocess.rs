@@ -19,7 +19,10 @@ pub fn voxel_key(p: &Point, inv_voxel_size: f64) -> [i32; 3] {
 /// (no SSE4.1 `roundsd`): truncate, then step down for negative non-integers. Saturating like
 /// `as` for values outside `i32` (points are range-cropped, so those do not occur).
 #[inline]
-#[allow(clippy::cast_possible_truncation)]
+#[expect(
+    clippy::cast_possible_truncation,
+    reason = "saturating like `as` on purpose; points are range-cropped, so values stay inside i32"
+)]
 fn floor_i32(x: f64) -> i32 {
     let t = x as i32;
     if f64::from(t) > x { t - 1 } else { t }
@@ -99,7 +102,10 @@ mod tests {
             1e6 + 0.5,
             -1e6 - 0.5,
         ] {
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "the reference: saturating `as`, like floor_i32"
+            )]
             let want = x.floor() as i32;
             assert_eq!(floor_i32(x), want, "{x}");
         }

@@ -45,6 +45,10 @@ const MAX_RING: i32 = 1;
 
 /// Neighbour offsets within `ring` voxels, nearest first (own voxel first).
 fn neighbour_offsets(ring: i32) -> Vec<[i32; 3]> {
+    #[expect(
+        clippy::cast_sign_loss,
+        reason = "ring ≥ 1 at every call, so (2·ring + 1)³ is positive"
+    )]
     let mut out = Vec::with_capacity(((2 * ring + 1).pow(3)) as usize);
     for dx in -ring..=ring {
         for dy in -ring..=ring {

@@ -176,7 +176,11 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
             ..driving_sim::ViewAugmentation::default()
         });
     }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // minutes → frames, bounded below
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "minutes → frames, bounded below"
+    )]
     let max_frames = (args.minutes.max(0.0) * 60e9 / config.frame_period_ns as f64) as usize;
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
     let name = Path::new(&args.town)
@@ -373,8 +377,11 @@ pub fn drive_weathers(world: &World, routes: u64) -> Vec<String> {
         .unwrap_or(0);
     (0..routes)
         .map(|r| {
-            #[allow(clippy::cast_possible_truncation)] // r modulo a small count
             let i = (first as u64 + r) % weathers.len().max(1) as u64;
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "`i` is below `weathers.len()` (taken modulo it), so it fits usize"
+            )]
             weathers[i as usize].clone()
         })
         .collect()

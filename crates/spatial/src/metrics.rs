@@ -708,6 +708,11 @@ mod tests {
         let rolled = rolled.expect("long");
         assert_eq!(scaled.per_length.len(), 8);
         let (mut sum, mut total) = (0.0, 0);
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "segment lengths of 100 to 800 m, whole and positive"
+        )]
         for (&(len, t, r, count), &(_, t_rolled, r_rolled, _)) in
             scaled.per_length.iter().zip(&rolled.per_length)
         {

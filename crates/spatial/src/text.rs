@@ -184,6 +184,7 @@ pub fn parse_tum(text: &str) -> Result<Trajectory, ParseError> {
 pub fn write_tum(trajectory: &Trajectory) -> String {
     let mut out = String::with_capacity(trajectory.len() * 8 * 16);
     for (i, p) in trajectory.poses().iter().enumerate() {
+        #[expect(clippy::cast_possible_wrap, reason = "a frame index, far below i64::MAX")]
         let t = trajectory
             .timestamps()
             .map_or_else(|| Timestamp((i as i64) * 1_000_000_000), |ts| ts[i]);

@@ -49,7 +49,7 @@ impl Timestamp {
         if !(-LIMIT..LIMIT).contains(&ns) {
             return Err(TimestampError::OutOfRange(secs));
         }
-        #[allow(clippy::cast_possible_truncation)] // bounded just above
+        #[expect(clippy::cast_possible_truncation, reason = "bounded just above")]
         Ok(Self(ns as i64))
     }
 

@@ -1,6 +1,11 @@
 //! Shared fixtures: the datasets.md §5.5 golden vector and a small synthetic run.
 
 #![allow(dead_code, reason = "each test binary uses a different part")]
+#![expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_possible_wrap,
+    reason = "fixtures build timestamps and pixel bytes from small known counts"
+)]
 
 use std::io::Cursor;
 

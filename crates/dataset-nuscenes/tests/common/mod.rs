@@ -2,6 +2,11 @@
 //! written into a temporary folder by the tests themselves.
 
 #![allow(dead_code)] // each test binary uses part of it
+#![expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_possible_wrap,
+    reason = "fixtures build timestamps and pixel bytes from small known counts"
+)]
 
 use std::fs;
 use std::path::{Path, PathBuf};

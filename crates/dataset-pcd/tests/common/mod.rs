@@ -2,6 +2,11 @@
 //! LZF "compressor" that only emits literal runs).
 
 #![allow(dead_code)]
+#![expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    reason = "fixtures encode known test values into each PCD field type"
+)]
 
 /// A field: name, TYPE letter, SIZE, COUNT.
 pub type FieldSpec = (&'static str, char, usize, usize);

@@ -2,6 +2,11 @@
 //! AdamW, whole networks and a training run (the convolution ops' own are `tensor-kernels`'
 //! tests); and the device-taking API.
 
+#![expect(
+    clippy::cast_possible_truncation,
+    reason = "test images are built in f64 and fed to the networks as f32"
+)]
+
 use std::collections::HashMap;
 use std::ops::ControlFlow;
 

@@ -162,9 +162,15 @@ pub fn scan(world: &[Shape], world_from_sensor: &Pose, beams: usize, columns: us
             if t.is_finite() && t < 80.0 {
                 let p = Point3::from(o + d * t);
                 let local = world_from_sensor.inverse_transform_point(&p);
-                #[allow(clippy::cast_possible_truncation)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    reason = "f64 → f32 on purpose: the scan's points are f32"
+                )]
                 pts.push([local.x as f32, local.y as f32, local.z as f32]);
-                #[allow(clippy::cast_possible_truncation)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    reason = "a beam index below `beams`, a small count"
+                )]
                 rings.push((beams - 1 - b) as u16);
             }
         }

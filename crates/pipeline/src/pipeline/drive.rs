@@ -337,7 +337,11 @@ fn drive_route(
     };
     let mut pixels = policy.map(|p| vec![0f32; p.model.config().backbone.input().len()]);
     let mut cmd = 0.0;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "stall_time_s is positive and finite (validated): a count of frames"
+    )]
     let stall_frames = stall_time_s.map(|s| (s * 1e9 / frame_period_ns as f64).ceil() as usize);
     let (mut best_rc, mut since_progress, mut stalled) = (0.0f64, 0usize, false);
     for _ in 0..max_frames {
@@ -418,7 +422,11 @@ fn drive_route(
 pub fn frames_for(config: &SimConfig, length_m: f64) -> usize {
     let c = &config.criteria;
     let timeout_s = (c.timeout_s_per_m * length_m + c.timeout_initial_s).floor();
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "a route's time budget over the frame period: a count of frames (a negative one saturates to 0)"
+    )]
     let frames = (timeout_s * 1e9 / config.frame_period_ns as f64).ceil() as usize;
     frames + 2
 }
@@ -519,6 +527,7 @@ mod tests {
             .unwrap()
             .weather_names()
             .to_vec();
+        #[expect(clippy::cast_possible_truncation, reason = "seeds 1 to 3")]
         let plan = EvalPlan {
             town: town.into(),
             routes: 1,

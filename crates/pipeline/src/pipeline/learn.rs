@@ -228,7 +228,10 @@ pub fn instruction_balance(counts: [usize; 4]) -> [f32; 4] {
         if c == 0 {
             0.0
         } else {
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: a loss weight factor of the network's f32 samples"
+            )]
             let f = (n as f64 / (present * c) as f64) as f32;
             f
         }
@@ -308,7 +311,10 @@ pub fn train(
             };
             let flagged = spec.supervision == Supervision::Ssil
                 && d.targets.degenerate.get(frame).copied().unwrap_or(false);
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: the network trains on f32 targets"
+            )]
             let labels = Labels {
                 instruction: d.frames.index.frames[i].instruction,
                 target: target as f32,
@@ -347,7 +353,10 @@ pub fn train(
     let mean = targets.iter().sum::<f64>() / targets.len() as f64;
     let std = (targets.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / targets.len() as f64).sqrt();
     let scale = std.max(0.05);
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "f64 → f32 on purpose: the network's targets are f32"
+    )]
     {
         train_set.scale_targets(scale as f32);
         val_set.scale_targets(scale as f32);
@@ -394,7 +403,6 @@ pub fn train(
     let steps_per_epoch = train_set.len().div_ceil(settings.batch_size);
     let total = steps_per_epoch * settings.epochs;
     let bar = progress_bar(total, "steps", format!("train {}", spec.name()));
-    #[allow(clippy::cast_possible_truncation)]
     bar.set_position(resumed_from_step.unwrap_or(0).min(total as u64));
     let mut step_ms = Vec::new();
     let mut last = std::time::Instant::now();
@@ -557,7 +565,10 @@ pub fn open_loop(
     let mut frames = Vec::new();
     for (i, f) in test.index.frames.iter().enumerate() {
         if let Some(t) = f.expert_sw_rad {
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "f64 → f32 on purpose: the network's targets are f32"
+            )]
             set.push(
                 test,
                 i,

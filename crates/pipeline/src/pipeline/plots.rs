@@ -119,7 +119,10 @@ pub fn write_all(
 /// `trajectories.png`: ground truth vs odometry, one panel per training drive.
 fn trajectories(dir: &Path, r: &Report, label_dirs: &[PathBuf]) -> anyhow::Result<PathBuf> {
     let (rows, cols) = grid(label_dirs.len());
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "a few rows of panels, one per three drives"
+    )]
     let size = (W, 400 * rows as u32);
     png(&dir.join("trajectories.png"), size, |root| {
         for (area, (ld, (name, _))) in root
@@ -282,7 +285,10 @@ fn closed_loop_maps(dir: &Path, r: &Report, out: &Path) -> anyhow::Result<Vec<Pa
         }
         .context("closed-loop summary")?;
         let (rows, cols) = grid(traces.len());
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "a few rows of panels, one per three routes"
+        )]
         let size = (W, 400 * rows as u32);
         files.push(png(&dir.join(format!("closed-loop-{name}.png")), size, |root| {
             for (i, (area, tr)) in root.split_evenly((rows, cols)).iter().zip(&traces).enumerate() {

@@ -259,7 +259,10 @@ pub fn read_frames(
     if frames.is_empty() {
         bail!("{}: no frame has a camera image and an instruction", info.name);
     }
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "a network's input size: a few hundred pixels each way"
+    )]
     let index = FrameIndex {
         width: shape.width as u32,
         height: shape.height as u32,
@@ -411,7 +414,10 @@ pub fn normalise_into(rgb: &[u8], dst: &mut [f32]) {
 /// already matches.
 #[must_use]
 pub fn fit_to(image: RgbImage, shape: ImageShape) -> RgbImage {
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "a network's input size: a few hundred pixels each way"
+    )]
     let (w, h) = (shape.width as u32, shape.height as u32);
     if image.dimensions() == (w, h) {
         return image;
@@ -419,11 +425,17 @@ pub fn fit_to(image: RgbImage, shape: ImageShape) -> RgbImage {
     let (iw, ih) = image.dimensions();
     // Largest window of the target aspect inside the image (integer maths: w/h vs iw/ih).
     let (cw, ch) = if u64::from(iw) * u64::from(h) > u64::from(ih) * u64::from(w) {
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "below `iw` (the branch's condition), a u32"
+        )]
         let cw = (u64::from(ih) * u64::from(w) / u64::from(h)) as u32;
         (cw.max(1), ih)
     } else {
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "at most `ih` (the branch's condition), a u32"
+        )]
         let ch = (u64::from(iw) * u64::from(h) / u64::from(w)) as u32;
         (iw, ch.max(1))
     };
@@ -470,9 +482,7 @@ impl Photometric {
             z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
             z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             z ^= z >> 31;
-            #[allow(clippy::cast_possible_truncation)]
-            let u = ((z >> 40) as f32) / ((1u64 << 24) as f32);
-            u
+            ((z >> 40) as f32) / ((1u64 << 24) as f32)
         };
         let mut between = |lo: f32, hi: f32| lo + (hi - lo) * uniform();
         Self {
