@@ -59,16 +59,7 @@ fn caca_net() -> NetConfig {
 }
 
 fn bits(model: &Model) -> Vec<(String, Vec<u32>)> {
-    model
-        .params()
-        .tensors()
-        .unwrap()
-        .into_iter()
-        .map(|(k, t)| {
-            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            (k, v.into_iter().map(f32::to_bits).collect())
-        })
-        .collect()
+    tensor_bits(&model.params().tensors().unwrap())
 }
 
 fn no_events(_: &Event) -> ControlFlow<()> {
