@@ -55,7 +55,7 @@ const PIPELINE_BASE: [&str; 4] = [
 /// Files of this crate that compute no stage (wiring, the report, other commands, this
 /// index's scanner); a change to them redoes nothing.
 #[cfg_attr(not(test), allow(dead_code))]
-pub const NOT_STAGE_CODE: [&str; 14] = [
+pub const NOT_STAGE_CODE: [&str; 18] = [
     "crates/pipeline/build.rs",
     "crates/pipeline/src/main.rs",
     "crates/pipeline/src/code_index.rs",
@@ -65,7 +65,11 @@ pub const NOT_STAGE_CODE: [&str; 14] = [
     "crates/pipeline/src/odometry_cmd.rs",
     "crates/pipeline/src/label_cmd.rs",
     "crates/pipeline/src/pipeline/mod.rs",
-    "crates/pipeline/src/pipeline/report.rs",
+    "crates/pipeline/src/pipeline/report/mod.rs",
+    "crates/pipeline/src/pipeline/report/tables.rs",
+    "crates/pipeline/src/pipeline/report/details.rs",
+    "crates/pipeline/src/pipeline/report/findings.rs",
+    "crates/pipeline/src/pipeline/report/query.rs",
     "crates/pipeline/src/pipeline/plots.rs",
     "crates/pipeline/src/pipeline/shard.rs",
     "datasets/nuscenes/ssil-test.txt",
@@ -431,7 +435,8 @@ mod tests {
                 vec![Labels, Frames, Train, OpenLoop, ClosedLoop],
             ),
             ("crates/pipeline/src/simulate_cmd.rs", all.clone()),
-            ("crates/pipeline/src/pipeline/report.rs", vec![]),
+            ("crates/pipeline/src/pipeline/report/mod.rs", vec![]),
+            ("crates/pipeline/src/pipeline/report/findings.rs", vec![]),
             ("crates/pipeline/src/pipeline/mod.rs", vec![]),
         ] {
             assert_eq!(touched(&copy, &before, file), expected, "{file}");
