@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use dataset::{BoxError, CameraImage, DrivingDataset, Frame, LidarScan, SceneInfo};
+use dataset::{BoxError, CameraImage, DrivingDataset, Frame, LidarScan, SceneInfo, SceneTable};
 use nalgebra::Point3;
 use spatial::{AxisConvention, Pose, Timestamp, Trajectory};
 
@@ -49,8 +49,7 @@ pub struct A2d2Cloud {
 pub struct A2d2Dataset {
     root: PathBuf,
     config: A2d2Config,
-    infos: Vec<SceneInfo>,
-    scenes: Vec<SceneData>,
+    scenes: SceneTable<SceneData, FrameRecord>,
 }
 
 fn is_scene_name(name: &str) -> bool {
@@ -207,7 +206,7 @@ impl A2d2Dataset {
         }
         names.sort();
         let mut configs: BTreeMap<PathBuf, SensorConfig> = BTreeMap::new();
-        let (mut infos, mut scenes) = (Vec::new(), Vec::new());
+        let mut scenes = SceneTable::new();
         for name in names {
             let dir = base.join(&name);
             let sensors_path = find_sensors(&dir, &base, root)?;
@@ -217,14 +216,11 @@ impl A2d2Dataset {
                 configs.insert(sensors_path.clone(), parsed);
             }
             let sensors = &configs[&sensors_path];
-            let (info, data) = build_scene(&dir, &name, sensors, &sensors_path, &config)?;
-            infos.push(info);
-            scenes.push(data);
+            build_scene(&dir, &name, sensors, &sensors_path, &config, &mut scenes)?;
         }
         Ok(Self {
             root: root.to_owned(),
             config,
-            infos,
             scenes,
         })
     }
@@ -241,38 +237,26 @@ impl A2d2Dataset {
         &self.config
     }
 
-    fn record(&self, scene: usize, index: usize) -> Result<(&SceneData, &FrameRecord), A2d2Error> {
-        let data = self.scenes.get(scene).ok_or(A2d2Error::SceneIndex {
-            index: scene,
-            len: self.scenes.len(),
-        })?;
-        let rec = data.frames.get(index).ok_or_else(|| A2d2Error::FrameIndex {
-            scene: self.infos[scene].name.clone(),
-            index,
-            len: data.frames.len(),
-        })?;
-        Ok((data, rec))
-    }
-
     /// The sidecar of a frame.
     #[must_use]
     pub fn sidecar(&self, scene: usize, index: usize) -> Option<&CameraFrame> {
-        self.record(scene, index).ok().map(|(_, r)| &r.sidecar)
+        self.scenes.frame(scene, index).ok().map(|r| &r.sidecar)
     }
 
     /// The image and `.npz` paths of a frame.
     #[must_use]
     pub fn paths(&self, scene: usize, index: usize) -> Option<(&Path, &Path)> {
-        self.record(scene, index)
+        self.scenes
+            .frame(scene, index)
             .ok()
-            .map(|(_, r)| (r.image_path.as_path(), r.npz_path.as_path()))
+            .map(|r| (r.image_path.as_path(), r.npz_path.as_path()))
     }
 
     /// `vehicle_from_view` of the camera view with the vehicle in SSIL axes: the transform the
     /// LiDAR points of this scene go through.
     #[must_use]
     pub fn ssil_from_view(&self, scene: usize) -> Option<Pose> {
-        self.scenes.get(scene).map(|s| s.ssil_from_view)
+        self.scenes.scene(scene).ok().map(|s| s.ssil_from_view)
     }
 
     /// Reads only the LiDAR points of a frame, in the SSIL vehicle frame, with the counts of
@@ -282,7 +266,7 @@ impl A2d2Dataset {
     /// An index past the end, a missing or unreadable `.npz`, or one that does not parse
     /// (naming the file).
     pub fn cloud(&self, scene: usize, index: usize) -> Result<A2d2Cloud, A2d2Error> {
-        let (data, rec) = self.record(scene, index)?;
+        let (data, rec) = self.scenes.scene_and_frame(scene, index)?;
         let path = &rec.npz_path;
         let npz = parse_npz(&read(path)?).map_err(|e| e.in_file(path))?;
         cloud_to_vehicle(
@@ -299,11 +283,10 @@ impl A2d2Dataset {
     /// rate.
     #[must_use]
     pub fn dead_reckoned(&self, scene: usize) -> Option<Trajectory> {
-        let data = self.scenes.get(scene)?;
-        let dr = data.dead_reckoning.as_ref()?;
+        let dr = self.scenes.scene(scene).ok()?.dead_reckoning.as_ref()?;
         let mut poses = Vec::new();
         let mut times: Vec<Timestamp> = Vec::new();
-        for f in &data.frames {
+        for f in self.scenes.frames(scene).ok()? {
             let t = f
                 .sidecar
                 .cam_tstamp_us
@@ -331,7 +314,7 @@ impl A2d2Dataset {
 
     /// [`Self::load_frame`], the camera PNG read and decoded only when `with_camera`.
     fn load(&self, scene: usize, index: usize, with_camera: bool) -> Result<Frame, A2d2Error> {
-        let (data, rec) = self.record(scene, index)?;
+        let (data, rec) = self.scenes.scene_and_frame(scene, index)?;
         if let Some((path, message)) = &data.bus_error {
             return Err(A2d2Error::Bus {
                 path: path.clone(),
@@ -365,7 +348,7 @@ impl DrivingDataset for A2d2Dataset {
     }
 
     fn scenes(&self) -> &[SceneInfo] {
-        &self.infos
+        self.scenes.infos()
     }
 
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {

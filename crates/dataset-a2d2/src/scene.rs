@@ -4,7 +4,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use dataset::{Instruction, SceneInfo};
+use dataset::{Instruction, SceneTable};
 use spatial::Pose;
 
 use crate::{
@@ -23,10 +23,10 @@ pub(crate) struct FrameRecord {
     pub instruction: Option<Instruction>,
 }
 
-/// One drive, ready to serve frames.
+/// One drive, ready to serve frames (its frame records are kept beside it, in the
+/// [`dataset::SceneTable`]).
 #[derive(Debug, Clone)]
 pub(crate) struct SceneData {
-    pub frames: Vec<FrameRecord>,
     /// `vehicle_from_view` of the camera view with the vehicle in SSIL axes.
     pub ssil_from_view: Pose,
     pub bus_error: Option<(PathBuf, String)>,
@@ -203,14 +203,16 @@ fn instruction_at(dr: &DeadReckoning, t_us: i64, config: &A2d2Config) -> Option<
     config.instruction.classify(&now, &future)
 }
 
-/// Builds scene `name` in `scene_dir` with the sensor configuration `sensors`.
+/// Builds scene `name` in `scene_dir` with the sensor configuration `sensors` and appends it,
+/// with its warnings and [`SceneData`], to `scenes`.
 pub(crate) fn build_scene(
     scene_dir: &Path,
     name: &str,
     sensors: &SensorConfig,
     sensors_path: &Path,
     config: &A2d2Config,
-) -> Result<(SceneInfo, SceneData), A2d2Error> {
+    scenes: &mut SceneTable<SceneData, FrameRecord>,
+) -> Result<(), A2d2Error> {
     let mut warnings = Vec::new();
     let folder = format!("cam_{}", config.camera);
     let camera_dir = scene_dir.join("camera").join(&folder);
@@ -295,18 +297,11 @@ pub(crate) fn build_scene(
             }
         }
     }
-    let info = SceneInfo {
-        name: name.to_owned(),
-        frames: n,
-        warnings,
+    let data = SceneData {
+        ssil_from_view,
+        bus_error,
+        dead_reckoning,
     };
-    Ok((
-        info,
-        SceneData {
-            frames,
-            ssil_from_view,
-            bus_error,
-            dead_reckoning,
-        },
-    ))
+    scenes.push(name, warnings, data, frames);
+    Ok(())
 }

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use approx::assert_relative_eq;
 use common::*;
-use dataset::{DrivingDataset, Instruction};
+use dataset::{DrivingDataset, IndexError, Instruction};
 use dataset_a2d2::{A2d2Config, A2d2Dataset, A2d2Error, parse_cams_lidars};
 use nalgebra::Point3;
 use spatial::{AxisConvention, Pose, Timestamp};
@@ -266,12 +266,25 @@ fn missing_and_corrupt_files_are_reported() {
     assert!(matches!(ds.load_frame(1, 0), Err(A2d2Error::Bus { path, .. }) if path == munich_bus));
     assert!(matches!(
         ds.load_frame(0, 3),
-        Err(A2d2Error::FrameIndex { index: 3, len: 3, .. })
+        Err(A2d2Error::Index(IndexError::Frame {
+            scene: 0,
+            index: 3,
+            count: 3,
+            ..
+        }))
     ));
     assert!(matches!(
         ds.load_frame(3, 0),
-        Err(A2d2Error::SceneIndex { index: 3, len: 3 })
+        Err(A2d2Error::Index(IndexError::Scene { index: 3, count: 3 }))
     ));
+    let err = ds.frame(0, 3).expect_err("past the end").to_string();
+    let wanted = format!(
+        "frame 3 of scene 0 ({}) requested but it has 3 frames",
+        ds.scenes()[0].name
+    );
+    assert_eq!(err, wanted);
+    assert!(ds.sidecar(0, 3).is_none() && ds.paths(3, 0).is_none());
+    assert!(ds.ssil_from_view(3).is_none() && ds.dead_reckoned(3).is_none());
 }
 
 #[test]

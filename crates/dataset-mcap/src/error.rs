@@ -214,24 +214,9 @@ pub enum ReadError {
         /// The folder.
         path: PathBuf,
     },
-    /// A scene index past the end.
-    #[error("scene {scene} out of range: the dataset has {scenes} scenes")]
-    SceneOutOfRange {
-        /// The index asked for.
-        scene: usize,
-        /// Number of scenes.
-        scenes: usize,
-    },
-    /// A frame index past the end of its scene.
-    #[error("{}: frame {index} out of range: the scene has {frames} frames", path.display())]
-    FrameOutOfRange {
-        /// The bag.
-        path: PathBuf,
-        /// The index asked for.
-        index: usize,
-        /// Number of frames.
-        frames: usize,
-    },
+    /// A scene index past the end, or a frame index past the end of its scene.
+    #[error(transparent)]
+    Index(#[from] dataset::IndexError),
 }
 
 /// A run that cannot be recorded.

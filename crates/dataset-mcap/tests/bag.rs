@@ -18,7 +18,7 @@ use approx::assert_relative_eq;
 use common::{
     DT, GOLDEN_STAMP, T0, golden_cloud_bytes, golden_scan, image, labels, run, vehicle_from_lidar, write_mem,
 };
-use dataset::{DrivingDataset, Frame, Instruction, LidarScan};
+use dataset::{DrivingDataset, Frame, IndexError, Instruction, LidarScan};
 use dataset_mcap::schemas::ros2msg_schema;
 use dataset_mcap::{
     BagSummary, BagWriter, CameraEncoding, Chunking, ExpertLabel, Header, ImageCompression, McapDataset,
@@ -149,16 +149,24 @@ fn zstd_and_unchunked_bags_read_back_exactly() {
         }
         assert!(matches!(
             ds.frame_with_report(0, N),
-            Err(ReadError::FrameOutOfRange {
+            Err(ReadError::Index(IndexError::Frame {
+                scene: 0,
                 index: N,
-                frames: N,
+                count: N,
                 ..
-            })
+            }))
         ));
         assert!(matches!(
             ds.frame_with_report(1, 0),
-            Err(ReadError::SceneOutOfRange { scene: 1, scenes: 1 })
+            Err(ReadError::Index(IndexError::Scene { index: 1, count: 1 }))
         ));
+        let err = ds.frame(0, N).expect_err("past the end").to_string();
+        let wanted = format!(
+            "frame {N} of scene 0 ({}) requested but it has {N} frames",
+            ds.scenes()[0].name
+        );
+        assert_eq!(err, wanted);
+        assert!(ds.scene_path(1).is_none());
     }
 }
 

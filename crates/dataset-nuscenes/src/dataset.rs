@@ -4,7 +4,7 @@ use std::fs;
 use std::io;
 use std::path::{Path, PathBuf};
 
-use dataset::{BoxError, CameraImage, DrivingDataset, Frame, LidarScan, SceneInfo};
+use dataset::{BoxError, CameraImage, DrivingDataset, Frame, LidarScan, SceneInfo, SceneTable};
 use spatial::{Timestamp, Trajectory};
 
 use crate::scene::{FrameRecord, SceneData, build_scene};
@@ -29,8 +29,7 @@ use crate::{NuscenesConfig, NuscenesError, parse_jpeg, parse_pcd_bin};
 pub struct NuscenesDataset {
     root: PathBuf,
     config: NuscenesConfig,
-    infos: Vec<SceneInfo>,
-    scenes: Vec<SceneData>,
+    scenes: SceneTable<SceneData, FrameRecord>,
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, NuscenesError> {
@@ -70,17 +69,13 @@ impl NuscenesDataset {
         let tables = NuscenesTables::load(&dir)?;
         let mut order: Vec<usize> = (0..tables.scenes.len()).collect();
         order.sort_by(|&a, &b| tables.scenes[a].name.cmp(&tables.scenes[b].name));
-        let mut infos = Vec::with_capacity(order.len());
-        let mut scenes = Vec::with_capacity(order.len());
+        let mut scenes = SceneTable::new();
         for s in order {
-            let (info, data) = build_scene(&tables, s, root, &config)?;
-            infos.push(info);
-            scenes.push(data);
+            build_scene(&tables, s, root, &config, &mut scenes)?;
         }
         Ok(Self {
             root: root.to_owned(),
             config,
-            infos,
             scenes,
         })
     }
@@ -100,33 +95,20 @@ impl NuscenesDataset {
     /// The `location` of a scene's log (`boston-seaport`, `singapore-onenorth`, …).
     #[must_use]
     pub fn location(&self, scene: usize) -> Option<&str> {
-        self.scenes.get(scene).map(|s| s.location.as_str())
-    }
-
-    fn record(&self, scene: usize, index: usize) -> Result<(&SceneData, &FrameRecord), NuscenesError> {
-        let data = self.scenes.get(scene).ok_or(NuscenesError::SceneIndex {
-            index: scene,
-            len: self.scenes.len(),
-        })?;
-        let rec = data.frames.get(index).ok_or_else(|| NuscenesError::FrameIndex {
-            scene: self.infos[scene].name.clone(),
-            index,
-            len: data.frames.len(),
-        })?;
-        Ok((data, rec))
+        self.scenes.scene(scene).ok().map(|s| s.location.as_str())
     }
 
     /// The LIDAR_TOP file of a frame, if the frame has one.
     #[must_use]
     pub fn lidar_path(&self, scene: usize, index: usize) -> Option<&Path> {
-        let (_, rec) = self.record(scene, index).ok()?;
+        let rec = self.scenes.frame(scene, index).ok()?;
         rec.lidar.as_ref().map(|f| f.path.as_path())
     }
 
     /// The CAM_FRONT file of a frame, if the frame has one.
     #[must_use]
     pub fn camera_path(&self, scene: usize, index: usize) -> Option<&Path> {
-        let (_, rec) = self.record(scene, index).ok()?;
+        let rec = self.scenes.frame(scene, index).ok()?;
         rec.camera.as_ref().map(|f| f.path.as_path())
     }
 
@@ -137,7 +119,7 @@ impl NuscenesDataset {
     /// An index past the end, a missing or unreadable file, or a malformed `.pcd.bin`
     /// (naming the file).
     pub fn lidar(&self, scene: usize, index: usize) -> Result<Option<LidarScan>, NuscenesError> {
-        let (_, rec) = self.record(scene, index)?;
+        let rec = self.scenes.frame(scene, index)?;
         rec.lidar
             .as_ref()
             .map(|f| {
@@ -153,17 +135,13 @@ impl NuscenesDataset {
     /// # Errors
     /// A scene index past the end, or frame times that do not strictly increase.
     pub fn ground_truth(&self, scene: usize) -> Result<Trajectory, NuscenesError> {
-        let data = self.scenes.get(scene).ok_or(NuscenesError::SceneIndex {
-            index: scene,
-            len: self.scenes.len(),
-        })?;
-        let (poses, times): (Vec<_>, Vec<Timestamp>) = data
-            .frames
+        let frames = self.scenes.frames(scene)?;
+        let (poses, times): (Vec<_>, Vec<Timestamp>) = frames
             .iter()
             .filter_map(|f| f.world_from_vehicle.map(|p| (p, f.timestamp)))
             .unzip();
         Trajectory::new(poses, Some(times)).map_err(|e| NuscenesError::Chain {
-            scene: self.infos[scene].name.clone(),
+            scene: self.scenes.infos()[scene].name.clone(),
             reason: e.to_string(),
         })
     }
@@ -180,7 +158,7 @@ impl NuscenesDataset {
 
     /// [`Self::load_frame`], the CAM_FRONT JPEG read and decoded only when `with_camera`.
     fn load(&self, scene: usize, index: usize, with_camera: bool) -> Result<Frame, NuscenesError> {
-        let (data, rec) = self.record(scene, index)?;
+        let (data, rec) = self.scenes.scene_and_frame(scene, index)?;
         if let Some((path, message)) = &data.can_error {
             return Err(NuscenesError::CanBus {
                 path: path.clone(),
@@ -219,7 +197,7 @@ impl DrivingDataset for NuscenesDataset {
     }
 
     fn scenes(&self) -> &[SceneInfo] {
-        &self.infos
+        self.scenes.infos()
     }
 
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {

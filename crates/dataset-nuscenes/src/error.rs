@@ -98,24 +98,9 @@ pub enum NuscenesError {
         /// The error met when reading it.
         message: String,
     },
-    /// A scene index past the end.
-    #[error("scene {index} requested but the dataset has {len} scenes")]
-    SceneIndex {
-        /// The requested index.
-        index: usize,
-        /// The number of scenes.
-        len: usize,
-    },
-    /// A frame index past the end of its scene.
-    #[error("frame {index} of scene {scene} requested but it has {len} frames")]
-    FrameIndex {
-        /// The scene's name.
-        scene: String,
-        /// The requested index.
-        index: usize,
-        /// The number of frames.
-        len: usize,
-    },
+    /// A scene index past the end, or a frame index past the end of its scene.
+    #[error(transparent)]
+    Index(#[from] dataset::IndexError),
     /// A configuration value that cannot be used.
     #[error("config: {0}")]
     Config(String),

@@ -4,7 +4,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use dataset::{Instruction, SceneInfo};
+use dataset::{Instruction, SceneTable};
 use spatial::{AxisConvention, Pose, Timestamp, Trajectory};
 
 use crate::config::{FrameSelection, InstructionBody};
@@ -40,11 +40,11 @@ pub(crate) struct FrameRecord {
     pub instruction: Option<Instruction>,
 }
 
-/// One scene, ready to serve frames.
+/// One scene, ready to serve frames (its frame records are kept beside it, in the
+/// [`dataset::SceneTable`]).
 #[derive(Debug, Clone)]
 pub(crate) struct SceneData {
     pub location: String,
-    pub frames: Vec<FrameRecord>,
     /// A CAN bus file that exists but could not be read: every frame reports it.
     pub can_error: Option<(PathBuf, String)>,
 }
@@ -292,13 +292,15 @@ fn lookup(series: Option<&Series>, t_us: i64, tol: Tolerance) -> Option<f64> {
     series.and_then(|s| s.at(t_us, tol))
 }
 
-/// Builds the frames of scene `scene` (an index into the tables) and its [`SceneInfo`].
+/// Builds the frames of scene `scene` (an index into the tables) and appends them, with the
+/// scene's name, warnings and [`SceneData`], to `scenes`.
 pub(crate) fn build_scene(
     t: &NuscenesTables,
     scene: usize,
     root: &Path,
     config: &NuscenesConfig,
-) -> Result<(SceneInfo, SceneData), NuscenesError> {
+    scenes: &mut SceneTable<SceneData, FrameRecord>,
+) -> Result<(), NuscenesError> {
     let name = t.scenes[scene].name.clone();
     let mut warnings = Vec::new();
     let samples = sample_chain(t, scene)?;
@@ -399,19 +401,12 @@ pub(crate) fn build_scene(
     if can.steering.as_ref().is_some_and(Series::is_empty) {
         warnings.push("steeranglefeedback holds no messages".to_owned());
     }
-    let info = SceneInfo {
-        name,
-        frames: n,
-        warnings,
+    let data = SceneData {
+        location: t.location_of(scene).to_owned(),
+        can_error: can.error,
     };
-    Ok((
-        info,
-        SceneData {
-            location: t.location_of(scene).to_owned(),
-            frames,
-            can_error: can.error,
-        },
-    ))
+    scenes.push(name, warnings, data, frames);
+    Ok(())
 }
 
 /// Applies the instruction rule to the frames that have a body pose.

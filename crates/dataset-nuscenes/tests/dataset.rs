@@ -11,7 +11,7 @@ use std::path::Path;
 
 use approx::assert_relative_eq;
 use common::*;
-use dataset::{DrivingDataset, Instruction};
+use dataset::{DrivingDataset, IndexError, Instruction};
 use dataset_nuscenes::{
     FrameSelection, InstructionBody, NuscenesConfig, NuscenesDataset, NuscenesError, NuscenesTables,
 };
@@ -289,12 +289,29 @@ fn a_corrupt_or_missing_sensor_file_is_reported() {
     assert!(ds.frame(0, 3).is_ok());
     assert!(matches!(
         ds.load_frame(0, 8),
-        Err(NuscenesError::FrameIndex { index: 8, len: 8, .. })
+        Err(NuscenesError::Index(IndexError::Frame {
+            scene: 0,
+            index: 8,
+            count: 8,
+            ..
+        }))
     ));
     assert!(matches!(
         ds.load_frame(7, 0),
-        Err(NuscenesError::SceneIndex { index: 7, len: 3 })
+        Err(NuscenesError::Index(IndexError::Scene { index: 7, count: 3 }))
     ));
+    assert!(matches!(
+        ds.ground_truth(3),
+        Err(NuscenesError::Index(IndexError::Scene { index: 3, count: 3 }))
+    ));
+    let err = ds.frame(0, 8).expect_err("past the end").to_string();
+    let wanted = format!(
+        "frame 8 of scene 0 ({}) requested but it has 8 frames",
+        ds.scenes()[0].name
+    );
+    assert_eq!(err, wanted);
+    assert_eq!(ds.lidar_path(0, 8), None);
+    assert_eq!(ds.location(3), None);
 }
 
 fn ds_path(tree: &TempTree, k: usize, index: usize, lidar: bool) -> std::path::PathBuf {

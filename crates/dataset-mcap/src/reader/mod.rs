@@ -20,12 +20,12 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use dataset::{BoxError, DrivingDataset, Frame, SceneInfo};
+use dataset::{BoxError, DrivingDataset, Frame, SceneInfo, SceneTable};
 
 use crate::error::ReadError;
 use crate::index::Source;
 use assemble::ChunkCache;
-use scan_bag::{Bag, index_bag};
+use scan_bag::{Bag, Links, index_bag};
 
 pub use config::{FrameReport, ReaderConfig, Reference};
 
@@ -33,8 +33,7 @@ pub use config::{FrameReport, ReaderConfig, Reference};
 #[derive(Debug)]
 pub struct McapDataset {
     config: ReaderConfig,
-    bags: Vec<Bag>,
-    scenes: Vec<SceneInfo>,
+    bags: SceneTable<Bag, Links>,
     cache: Mutex<ChunkCache>,
 }
 
@@ -87,17 +86,13 @@ impl McapDataset {
     }
 
     fn from_sources(sources: Vec<Source>, config: ReaderConfig) -> Result<Self, ReadError> {
-        let mut bags = Vec::with_capacity(sources.len());
-        let mut scenes = Vec::with_capacity(sources.len());
+        let mut bags = SceneTable::new();
         for source in sources {
-            let (bag, info) = index_bag(source, &config)?;
-            bags.push(bag);
-            scenes.push(info);
+            index_bag(source, &config, &mut bags)?;
         }
         Ok(Self {
             config,
             bags,
-            scenes,
             cache: Mutex::new(VecDeque::new()),
         })
     }
@@ -111,23 +106,11 @@ impl McapDataset {
     /// The file of a scene (or the name given to bytes in memory).
     #[must_use]
     pub fn scene_path(&self, scene: usize) -> Option<&Path> {
-        self.bags.get(scene).map(|b| b.source.path())
+        self.bags.scene(scene).ok().map(|b| b.source.path())
     }
 
-    fn bag(&self, scene: usize) -> Result<&Bag, ReadError> {
-        self.bags.get(scene).ok_or(ReadError::SceneOutOfRange {
-            scene,
-            scenes: self.bags.len(),
-        })
-    }
-
-    fn links(&self, scene: usize, index: usize) -> Result<(&Bag, [Option<usize>; 8]), ReadError> {
-        let bag = self.bag(scene)?;
-        let links = bag.frames.get(index).ok_or_else(|| ReadError::FrameOutOfRange {
-            path: bag.source.path().to_owned(),
-            index,
-            frames: bag.frames.len(),
-        })?;
+    fn links(&self, scene: usize, index: usize) -> Result<(&Bag, Links), ReadError> {
+        let (bag, links) = self.bags.scene_and_frame(scene, index)?;
         Ok((bag, *links))
     }
 }
@@ -138,7 +121,7 @@ impl DrivingDataset for McapDataset {
     }
 
     fn scenes(&self) -> &[SceneInfo] {
-        &self.scenes
+        self.bags.infos()
     }
 
     fn frame(&self, scene: usize, index: usize) -> Result<Frame, BoxError> {

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use dataset::SceneInfo;
+use dataset::SceneTable;
 
 use super::config::{ReaderConfig, Reference};
 use super::streams::{Entry, Kind, STREAMS, Stream, StreamIndex, latest, nearest};
@@ -16,17 +16,23 @@ use crate::index::{ChannelInfo, RawMessage, Source, Walk, walk};
 use crate::pose_msgs::TfMessage;
 use crate::schemas::MESSAGE_ENCODING;
 
+/// One bag's index (its frames' [`Links`] are kept beside it, in the [`SceneTable`]).
 #[derive(Debug)]
 pub(super) struct Bag {
     pub(super) source: Source,
     pub(super) streams: Vec<Option<StreamIndex>>,
-    /// Per frame and stream slot: the entry index in that stream.
-    pub(super) frames: Vec<[Option<usize>; STREAMS.len()]>,
     pub(super) static_tf: Vec<StaticTf>,
 }
 
-/// Walks one bag and builds its index and scene description.
-pub(super) fn index_bag(source: Source, config: &ReaderConfig) -> Result<(Bag, SceneInfo), ReadError> {
+/// One frame: per stream slot, the entry index in that stream.
+pub(super) type Links = [Option<usize>; STREAMS.len()];
+
+/// Walks one bag, builds its index and scene description and appends them to `scenes`.
+pub(super) fn index_bag(
+    source: Source,
+    config: &ReaderConfig,
+    scenes: &mut SceneTable<Bag, Links>,
+) -> Result<(), ReadError> {
     let wanted = wanted_streams(config);
     let mut walked = Walked::default();
     let walk = walk(&source, &config.limits, |m| {
@@ -54,20 +60,13 @@ pub(super) fn index_bag(source: Source, config: &ReaderConfig) -> Result<(Bag, S
         || source.path().display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    let info = SceneInfo {
-        name,
-        frames: frames.len(),
-        warnings,
+    let bag = Bag {
+        source,
+        streams,
+        static_tf,
     };
-    Ok((
-        Bag {
-            source,
-            streams,
-            frames,
-            static_tf,
-        },
-        info,
-    ))
+    scenes.push(name, warnings, bag, frames);
+    Ok(())
 }
 
 /// Topic → the streams reading it.
@@ -265,7 +264,7 @@ fn link_frames(
     config: &ReaderConfig,
     streams: &[Option<StreamIndex>],
     warnings: &mut Vec<String>,
-) -> Vec<[Option<usize>; STREAMS.len()]> {
+) -> Vec<Links> {
     let reference = match config.reference {
         Reference::Lidar => Stream::Lidar,
         Reference::Camera => Stream::Camera,

@@ -30,7 +30,7 @@ impl McapDataset {
     /// each edge), `None` when `child` does not lead to `parent`.
     #[must_use]
     pub fn static_transform(&self, scene: usize, parent: &str, child: &str) -> Option<Pose> {
-        let bag = self.bags.get(scene)?;
+        let bag = self.bags.scene(scene).ok()?;
         static_chain(&bag.static_tf, parent, child, Timestamp(i64::MAX))
     }
 }
