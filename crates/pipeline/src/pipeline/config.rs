@@ -461,7 +461,9 @@ impl PipelineConfig {
                     route_length_m: Some([150.0, 300.0]),
                     weathers: None,
                     training_town_diagnostic: true,
-                    diagnostic_routes: None,
+                    // 12 different town01 routes: one route left at a junction costs a model up to 1/12 of
+                    // its diagnostic score, not 1/6 (the default here would be 3 × 2 = 6).
+                    diagnostic_routes: Some(12),
                     stall_time_s: Some(20.0),
                 },
                 data: DataSettings::default(),

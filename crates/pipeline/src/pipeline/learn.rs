@@ -180,6 +180,31 @@ fn targets_of(spec: &ModelSpec, drive: &TrainingDrive) -> anyhow::Result<Vec<Opt
     })
 }
 
+/// `own` targets kept only where the `twin`'s are usable too (`None`: no twin labels, all kept).
+///
+/// SIL against SSIL is a paired comparison: trained on the same samples, in the same batches and
+/// with the same augmentation draws, the two models differ only in their targets. Without it SIL
+/// also trains on the frames h2 cannot label (the car at rest, the last look-ahead of a drive),
+/// a few per cent more samples, and every batch after the first such frame differs.
+#[must_use]
+pub fn paired(own: Vec<Option<f64>>, twin: Option<&[Option<f64>]>) -> Vec<Option<f64>> {
+    let Some(twin) = twin else { return own };
+    own.into_iter()
+        .enumerate()
+        .map(|(i, t)| t.filter(|_| twin.get(i).copied().flatten().is_some()))
+        .collect()
+}
+
+/// The SSIL model (k = 1, Ackermann) that a SIL model is compared with.
+fn ssil_twin(spec: &ModelSpec) -> ModelSpec {
+    ModelSpec {
+        supervision: Supervision::Ssil,
+        k: 1,
+        predictor: Predictor::Ackermann,
+        ..*spec
+    }
+}
+
 /// The frames whose applied steering shapes the SSIL target of `frame`: the target is the
 /// label of frame `frame + lead` (`lead` = the actuator's lag in frames, plus k / 2 for the
 /// Ackermann label of interval k), the motion over frames `frame + lead − k … frame + lead`, and
@@ -298,7 +323,13 @@ pub fn train(
             .filter(|f| f.perturbed)
             .map(|f| f.index)
             .collect();
-        for (i, target) in targets_of(spec, d)?.into_iter().enumerate() {
+        // SIL trains on exactly the frames its SSIL twin (k = 1) has a target for ([`paired`]).
+        let own = targets_of(spec, d)?;
+        let targets = match spec.supervision {
+            Supervision::Sil => paired(own, targets_of(&ssil_twin(spec), d).ok().as_deref()),
+            Supervision::Ssil => own,
+        };
+        for (i, target) in targets.into_iter().enumerate() {
             let frame = d.frames.index.frames[i].index;
             let window = shaped_by(frame, lead, k);
             if perturbed.iter().any(|p| window.contains(p)) {
@@ -639,6 +670,18 @@ pub fn open_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sil_keeps_only_the_frames_its_ssil_twin_can_label() {
+        let own = vec![Some(0.1), Some(0.2), None, Some(0.4), Some(0.5)];
+        let twin = [None, Some(1.0), Some(1.0), Some(1.0)];
+        // Frame 0: no twin label; 2: no own label; 4: past the twin's frames.
+        assert_eq!(
+            paired(own.clone(), Some(&twin)),
+            vec![None, Some(0.2), None, Some(0.4), None]
+        );
+        assert_eq!(paired(own.clone(), None), own);
+    }
 
     #[test]
     fn instruction_balance_gives_every_present_instruction_the_same_total_weight() {
