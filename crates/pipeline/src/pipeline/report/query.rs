@@ -37,6 +37,19 @@ pub(super) fn find(r: &Report, f: impl Fn(&ModelSpec) -> bool) -> Option<&ModelR
     r.models.iter().find(|m| m.spec.seed.is_none() && f(&m.spec))
 }
 
+/// The SIL model of a network and its main SSIL twin (k = 1, Ackermann).
+pub(super) fn twins(
+    r: &Report,
+    b: Backbone,
+    c: Conditioning,
+) -> (Option<&ModelResult>, Option<&ModelResult>) {
+    let same = |sp: &ModelSpec| sp.backbone == b && sp.conditioning == c;
+    (
+        find(r, |sp| same(sp) && sp.supervision == Supervision::Sil),
+        find(r, |sp| same(sp) && is_main_ssil(sp)),
+    )
+}
+
 /// Each model that was also trained with other seeds, with all its runs (the first listed
 /// first).
 pub(super) fn seed_groups(r: &Report) -> Vec<Vec<&ModelResult>> {

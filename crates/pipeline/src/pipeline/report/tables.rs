@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 
 use super::details::{closed_loop_details, estimator_table, lead_table, training_seeds};
 use super::findings::findings;
-use super::query::{find, is_main_ssil, pooled, training_frames};
+use super::query::{find, pooled, training_frames, twins};
 use super::{ModelResult, Report};
 use crate::pipeline::config::{Backbone, Conditioning, ModelSpec, Predictor, Supervision};
 use crate::pipeline::drive::ClosedLoopSummary;
@@ -114,9 +114,7 @@ pub(super) fn table_i(o: &mut String, r: &Report, networks: &[(Backbone, Conditi
         "| network | SIL | SSIL | predicting 0 | per-instruction mean SIL / SSIL | paper A2D2 SIL / SSIL | paper nuScenes SIL / SSIL |\n|---|---|---|---|---|---|---|"
     );
     for &(b, cnd) in networks {
-        let same = |sp: &ModelSpec| sp.backbone == b && sp.conditioning == cnd;
-        let sil = find(r, |sp| same(sp) && sp.supervision == Supervision::Sil);
-        let ssil = find(r, |sp| same(sp) && is_main_ssil(sp));
+        let (sil, ssil) = twins(r, b, cnd);
         let name = sil.or(ssil).map(|m| m.spec.network_name()).unwrap_or_default();
         let zero = sil.or(ssil).map(|m| m.open_loop.zero_baseline_mse_rad2);
         let paper = paper_numbers(b, cnd);
@@ -145,9 +143,7 @@ pub(super) fn table_ii(o: &mut String, r: &Report, networks: &[(Backbone, Condit
         "| network | RC SIL | RC SSIL | DS SIL | DS SSIL | paper RC SIL / SSIL | paper DS SIL / SSIL |\n|---|---|---|---|---|---|---|"
     );
     for &(b, cnd) in networks {
-        let same = |sp: &ModelSpec| sp.backbone == b && sp.conditioning == cnd;
-        let sil = find(r, |sp| same(sp) && sp.supervision == Supervision::Sil);
-        let ssil = find(r, |sp| same(sp) && is_main_ssil(sp));
+        let (sil, ssil) = twins(r, b, cnd);
         let name = sil.or(ssil).map(|m| m.spec.network_name()).unwrap_or_default();
         let paper = paper_numbers(b, cnd);
         let _ = writeln!(
