@@ -51,18 +51,30 @@ pub fn windscreen_mount() -> Pose {
 }
 
 impl CameraConfig {
-    /// A 4:1 crop like the paper's, `width × width/4`, 100° horizontal field of view.
+    /// The front camera's default horizontal field of view, degrees.
+    pub const DEFAULT_HORIZONTAL_FOV_DEG: f64 = 100.0;
+
+    /// A 4:1 crop like the paper's, `width × width/4`, with the default 100° horizontal field
+    /// of view ([`Self::with_horizontal_fov_deg`] changes it).
     #[must_use]
     pub fn front_4_to_1(width_px: u32) -> Self {
         Self {
             width_px,
             height_px: (width_px / 4).max(1),
-            horizontal_fov_rad: 100f64.to_radians(),
+            horizontal_fov_rad: Self::DEFAULT_HORIZONTAL_FOV_DEG.to_radians(),
             vehicle_from_camera: windscreen_mount(),
             max_distance_m: 160.0,
             noise_std_levels: 1.5,
             exposure_jitter: 0.03,
         }
+    }
+
+    /// The same camera with another horizontal field of view, degrees (the vertical one
+    /// follows from the square pixels; [`Self::validate`] checks the domain).
+    #[must_use]
+    pub fn with_horizontal_fov_deg(mut self, fov_deg: f64) -> Self {
+        self.horizontal_fov_rad = fov_deg.to_radians();
+        self
     }
 
     /// The default 256 × 64 front camera.

@@ -51,6 +51,10 @@ pub struct DriveArgs {
     /// The ego vehicle preset.
     #[arg(long, default_value = "q7")]
     pub vehicle: String,
+    /// Horizontal field of view of the camera, degrees: the one the model was trained on
+    /// (`ssil simulate --camera-fov-deg`, the pipeline's `simulate.camera_fov_deg`).
+    #[arg(long, default_value_t = driving_sim::CameraConfig::DEFAULT_HORIZONTAL_FOV_DEG)]
+    pub camera_fov_deg: f64,
     /// Also record the first drive as `drive.mcap`.
     #[arg(long)]
     pub record: bool,
@@ -63,6 +67,7 @@ pub struct DriveArgs {
 pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
     // First: a device that cannot open fails before any work.
     let device = args.device.open()?;
+    crate::simulate_cmd::front_camera(args.camera_fov_deg, "--camera-fov-deg")?;
     let route_length_m = match args.route_length_m.as_deref() {
         Some(&[lo, hi]) if lo > 0.0 && hi >= lo && hi.is_finite() => Some([lo, hi]),
         Some(_) => bail!("--route-length-m must be MIN,MAX with 0 < MIN ≤ MAX"),
@@ -114,6 +119,7 @@ pub fn run(args: &DriveArgs) -> anyhow::Result<()> {
         episodes: vec![(weather, args.seed)],
         stall_time_s: args.stall_time_s,
         episodes_in_turn: false,
+        camera_fov_deg: args.camera_fov_deg,
     };
     let (summary, _) = drive::run(
         &plan,

@@ -8,7 +8,8 @@ use anyhow::{Context as _, bail};
 use clap::Args;
 use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
 use driving_sim::{
-    LidarConfig, PerturbationConfig, Perturbations, RouteScore, SimConfig, Simulation, TownSpec, World,
+    CameraConfig, LidarConfig, PerturbationConfig, Perturbations, RouteScore, SimConfig, Simulation,
+    TownSpec, World,
 };
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +55,11 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 2)]
     #[serde(skip_serializing_if = "is_two")]
     pub view_every: usize,
+    /// Horizontal field of view of the front camera (a 4:1 image), degrees. A network must be
+    /// driven (`ssil drive --camera-fov-deg`) with the camera it was trained on.
+    #[arg(long, default_value_t = CameraConfig::DEFAULT_HORIZONTAL_FOV_DEG)]
+    #[serde(skip_serializing_if = "is_default_fov_deg")]
+    pub camera_fov_deg: f64,
     /// Output folder for `<town>-s<seed>-r<route>.mcap` and `simulate.json`.
     #[arg(long)]
     pub out: PathBuf,
@@ -67,6 +73,25 @@ const fn is_zero(n: &usize) -> bool {
 #[allow(clippy::trivially_copy_pass_by_ref)] // serde's signature
 const fn is_two(n: &usize) -> bool {
     *n == 2
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref, clippy::float_cmp)] // serde's signature; the exact default
+fn is_default_fov_deg(fov_deg: &f64) -> bool {
+    *fov_deg == CameraConfig::DEFAULT_HORIZONTAL_FOV_DEG
+}
+
+/// The front camera of the recorded drives and of closed loop, with `fov_deg` of horizontal
+/// field of view.
+///
+/// # Errors
+/// When `fov_deg` is not in (10°, 170°): `flag` names the setting.
+pub fn front_camera(fov_deg: f64, flag: &str) -> anyhow::Result<CameraConfig> {
+    if !(fov_deg > 10.0 && fov_deg < 170.0) {
+        bail!("{flag} must be in (10, 170) degrees, got {fov_deg}");
+    }
+    let camera = CameraConfig::front_256x64().with_horizontal_fov_deg(fov_deg);
+    camera.validate()?;
+    Ok(camera)
 }
 
 /// What one simulated route produced.
@@ -167,6 +192,7 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         other => bail!("--lidar-beams must be 0, 16, 32 or 64, got {other}"),
     };
     let mut config = SimConfig::default_q7();
+    config.camera = Some(front_camera(args.camera_fov_deg, "--camera-fov-deg")?);
     config.vehicle = sim_vehicle(&args.vehicle)?;
     config.lidar = lidar.map(|l| l.with_columns(args.lidar_columns));
     if args.views > 0 {
@@ -391,6 +417,23 @@ pub fn drive_weathers(world: &World, routes: u64) -> Vec<String> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_front_camera_takes_its_field_of_view_and_refuses_a_degenerate_one() {
+        for fov_deg in [60.0, 100.0, 120.0] {
+            let c = front_camera(fov_deg, "--camera-fov-deg").unwrap();
+            let half = (fov_deg / 2.0_f64).to_radians();
+            // A pinhole: the image edge (128 px from the centre) is at half the field of view.
+            assert!((c.focal_px() - 128.0 / half.tan()).abs() < 1e-9, "{fov_deg}°");
+            assert_eq!((c.width_px, c.height_px), (256, 64));
+        }
+        for bad in [0.0, 10.0, 170.0, f64::NAN, -90.0] {
+            let e = front_camera(bad, "simulate.camera_fov_deg")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("simulate.camera_fov_deg"), "{e}");
+        }
+    }
 
     #[test]
     fn drives_take_the_towns_weathers_in_turn_from_the_seeds() {

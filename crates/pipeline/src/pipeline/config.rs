@@ -114,10 +114,18 @@ pub struct SimulateSettings {
     /// Every this many frames gets the extra views.
     #[serde(default = "two")]
     pub view_every: usize,
+    /// Horizontal field of view of the front camera (a 4:1 image), degrees: the recorded
+    /// drives, their extra views and every closed-loop drive use it.
+    #[serde(default = "default_camera_fov_deg")]
+    pub camera_fov_deg: f64,
 }
 
 fn two() -> usize {
     2
+}
+
+const fn default_camera_fov_deg() -> f64 {
+    driving_sim::CameraConfig::DEFAULT_HORIZONTAL_FOV_DEG
 }
 
 /// Pseudo labels.
@@ -386,6 +394,7 @@ impl PipelineConfig {
                     perturb: true,
                     views: 1,
                     view_every: 2,
+                    camera_fov_deg: default_camera_fov_deg(),
                 },
                 labels: LabelSettings {
                     k: vec![1, 2],
@@ -436,6 +445,7 @@ impl PipelineConfig {
                     perturb: true,
                     views: 1,
                     view_every: 2,
+                    camera_fov_deg: default_camera_fov_deg(),
                 },
                 labels: LabelSettings {
                     k: vec![1, 2, 4, 8],
@@ -501,6 +511,7 @@ impl PipelineConfig {
                         perturb: true,
                         views: 1,
                         view_every: 2,
+                        camera_fov_deg: default_camera_fov_deg(),
                     },
                     labels: LabelSettings {
                         k: vec![1, 2, 4, 8],
@@ -599,6 +610,7 @@ impl PipelineConfig {
         if s.routes_per_town == 0 {
             bail!("simulate.routes_per_town must be ≥ 1");
         }
+        crate::simulate_cmd::front_camera(s.camera_fov_deg, "simulate.camera_fov_deg")?;
         if s.views > 8 || s.view_every == 0 {
             bail!("simulate.views must be in 0..=8 and simulate.view_every ≥ 1");
         }
@@ -819,6 +831,12 @@ mod tests {
             PipelineConfig::load("quick", Some(&f.0)).expect_err("range")
         );
         assert!(e.contains("validation_fraction"), "{e}");
+        let f = write("[simulate]\ncamera_fov_deg = 180.0\n");
+        let e = format!(
+            "{:#}",
+            PipelineConfig::load("quick", Some(&f.0)).expect_err("fov")
+        );
+        assert!(e.contains("simulate.camera_fov_deg"), "{e}");
         let f = write("[simulate]\ntest_town = \"town01\"\n");
         assert!(
             PipelineConfig::load("quick", Some(&f.0)).is_err(),

@@ -114,6 +114,8 @@ pub struct EvalPlan {
     /// End a drive whose route completion has not grown for this long, seconds, as `stalled`
     /// (`None`: only the CARLA criteria end it).
     pub stall_time_s: Option<f64>,
+    /// Horizontal field of view of the network's camera, degrees: the camera it was trained on.
+    pub camera_fov_deg: f64,
 }
 
 /// One drive's path for the map: route polyline and the ego's positions (world x, y).
@@ -167,9 +169,13 @@ pub fn run(
     let mut config = SimConfig::default_q7();
     config.vehicle = vehicle.clone();
     config.lidar = None;
-    if policy.is_none() {
-        config.camera = None;
-    }
+    config.camera = match policy {
+        Some(_) => Some(crate::simulate_cmd::front_camera(
+            plan.camera_fov_deg,
+            "camera_fov_deg",
+        )?),
+        None => None,
+    };
     let spec = town_spec(&plan.town)?;
     let mut worlds = Vec::new();
     for (weather, seed) in &plan.episodes {
@@ -493,6 +499,7 @@ mod tests {
             episodes: weathers.iter().map(|w| ((*w).to_owned(), 1)).collect(),
             stall_time_s: None,
             episodes_in_turn: false,
+            camera_fov_deg: 100.0,
         };
         let every: Vec<_> = drives_of(&plan, &worlds).unwrap();
         assert_eq!(every.len(), 10);
@@ -537,6 +544,7 @@ mod tests {
                 .collect(),
             stall_time_s: Some(3.0),
             episodes_in_turn: false,
+            camera_fov_deg: 100.0,
         };
         let policy = Policy {
             model: Model::new(&NetConfig::pilotnet_cpu(ConditioningConfig::Selection), 7).unwrap(),

@@ -463,6 +463,7 @@ fn synthetic(cfg: &PipelineConfig, runner: &Runner, shard: Option<Shard>) -> any
         perturb: training && s.perturb,
         views: if training { s.views } else { 0 },
         view_every: s.view_every,
+        camera_fov_deg: s.camera_fov_deg,
         out: PathBuf::new(),
     };
     // One after another: the simulator and the odometry already keep every core busy (run two
@@ -710,6 +711,7 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
         episodes: weathers.into_iter().zip(cfg.seed..).collect(),
         stall_time_s: c.stall_time_s,
         episodes_in_turn: false,
+        camera_fov_deg: cfg.simulate.camera_fov_deg,
     };
     let diagnostic = match (c.training_town_diagnostic, cfg.simulate.train_towns.first()) {
         (true, Some(town)) => {
@@ -725,6 +727,7 @@ fn closed_loop_plans(cfg: &PipelineConfig) -> anyhow::Result<(EvalPlan, Option<E
                 episodes: weathers.into_iter().map(|w| (w, cfg.seed)).collect(),
                 stall_time_s: c.stall_time_s,
                 episodes_in_turn: true,
+                camera_fov_deg: cfg.simulate.camera_fov_deg,
             })
         }
         _ => None,
@@ -765,6 +768,7 @@ fn feature_learning(
             perturb: false,
             views: 0,
             view_every: 2,
+            camera_fov_deg: cfg.simulate.camera_fov_deg,
             out: PathBuf::new(),
         },
     )?;
@@ -834,4 +838,20 @@ fn feature_learning(
         sil_small,
         ssil_features_new_head: ssil_head,
     })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_training_camera_drives_every_closed_loop_plan() {
+        let mut cfg = PipelineConfig::preset("quick").unwrap();
+        cfg.simulate.camera_fov_deg = 120.0;
+        let (test, diagnostic) = closed_loop_plans(&cfg).unwrap();
+        let diagnostic = diagnostic.expect("the quick preset drives the training-town diagnostic");
+        assert_eq!(test.camera_fov_deg.to_bits(), 120f64.to_bits());
+        assert_eq!(diagnostic.camera_fov_deg.to_bits(), 120f64.to_bits());
+    }
 }
