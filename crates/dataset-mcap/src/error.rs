@@ -312,6 +312,14 @@ pub enum WriteError {
     WriterPanicked,
 }
 
+impl From<atomic_file::Error> for WriteError {
+    /// [`WriteError::Io`] on the target file (not its temporary file).
+    fn from(e: atomic_file::Error) -> Self {
+        let (path, source) = e.into_parts();
+        Self::Io { path, source }
+    }
+}
+
 /// `error: cause: cause …`, without repeating a cause that its parent's message already
 /// contains.
 fn cause_chain(error: &dyn std::error::Error) -> String {

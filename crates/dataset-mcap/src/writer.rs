@@ -13,10 +13,10 @@
 //! holds exactly the frames before it.
 
 use std::collections::{BTreeMap, HashMap};
-use std::fs;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
+use atomic_file::AtomicFile;
 use dataset::{Frame, LidarScan, ScanError};
 use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions};
@@ -513,8 +513,9 @@ pub fn write_run<W: Write + Seek>(
     writer.finish()
 }
 
-/// Records a whole run into the file `path`, atomically: written to `path` + `.tmp`, then
-/// renamed, so an interrupted run never leaves a half bag under the final name.
+/// Records a whole run into the file `path`, atomically (through [`atomic_file::AtomicFile`]: a
+/// temporary file beside it, synced, then renamed), so an interrupted run never leaves a half
+/// bag under the final name and a failed one leaves no temporary file.
 ///
 /// # Errors
 /// As [`write_run`], plus IO errors naming the file.
@@ -524,25 +525,12 @@ pub fn write_run_file(
     labels: &[Option<ExpertLabel>],
     config: &WriterConfig,
 ) -> Result<(), WriteError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    let io = |p: &Path| {
-        let p = p.to_owned();
-        move |source| WriteError::Io { path: p, source }
-    };
-    let file = fs::File::create(&tmp).map_err(io(&tmp))?;
-    let result = write_run(BufWriter::new(file), frames, labels, config).and_then(|w| {
-        let file = w.into_inner().map_err(|e| WriteError::Io {
-            path: tmp.clone(),
+    let file = AtomicFile::create(path)?;
+    let file = write_run(BufWriter::new(file), frames, labels, config)?
+        .into_inner()
+        .map_err(|e| WriteError::Io {
+            path: path.to_owned(),
             source: e.into_error(),
         })?;
-        file.sync_all().map_err(io(&tmp))
-    });
-    if let Err(e) = result {
-        // Best effort: the temporary file is useless now.
-        let _ = fs::remove_file(&tmp);
-        return Err(e);
-    }
-    fs::rename(&tmp, path).map_err(io(path))
+    Ok(file.commit()?)
 }

@@ -561,6 +561,45 @@ fn folders_of_bags_and_files_on_disk() {
 }
 
 #[test]
+fn a_failed_run_file_keeps_the_old_bag_and_leaves_no_temporary_file() {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dataset-mcap-failed-write");
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = dir.join("nested/run.mcap");
+    let frames = run(3);
+    // The parent folders are created.
+    write_run_file(&path, &frames, &labels(3), &config(Chunking::Zstd)).expect("writes");
+    let old = std::fs::read(&path).expect("reads");
+    let mut bytes = Vec::new();
+    dataset_mcap::write_run(
+        Cursor::new(&mut bytes),
+        &frames,
+        &labels(3),
+        &config(Chunking::Zstd),
+    )
+    .expect("in memory");
+    assert_eq!(old, bytes, "the file holds the bytes write_run makes");
+    let e = write_run_file(&path, &frames[..2], &labels(3), &config(Chunking::Zstd))
+        .expect_err("three labels for two frames");
+    assert!(
+        matches!(e, WriteError::LabelCount { frames: 2, labels: 3 }),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&path).expect("reads"), old);
+    let names: Vec<String> = std::fs::read_dir(dir.join("nested"))
+        .expect("dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["run.mcap"]);
+    // A parent that is a regular file: the error names the bag.
+    let under_a_file = path.join("inner.mcap");
+    match write_run_file(&under_a_file, &frames, &[], &config(Chunking::Zstd)) {
+        Err(WriteError::Io { path: p, .. }) => assert_eq!(p, under_a_file),
+        other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn writer_refuses_bad_frames_and_keeps_the_bag_consistent() {
     let frames = run(3);
     let mut w = BagWriter::new(Cursor::new(Vec::new()), WriterConfig::default()).expect("writer");

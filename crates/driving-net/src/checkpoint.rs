@@ -6,7 +6,7 @@
 //! read it as is.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{Device, Tensor};
 
@@ -65,8 +65,9 @@ fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), String> {
     Ok(())
 }
 
-/// Writes `tensors` (on any device) and `metadata` to `path` through a temporary file and a
-/// rename, so a reader never sees a half-written file.
+/// Writes `tensors` (on any device) and `metadata` to `path` atomically (through
+/// [`atomic_file::write`]: a temporary file beside it, synced, then renamed), so a reader never
+/// sees a half-written file and a crash keeps the old checkpoint or the whole new one.
 ///
 /// # Errors
 /// On IO failure or a tensor that cannot be serialised.
@@ -84,14 +85,10 @@ pub fn write_safetensors(
     let mut bytes = safetensors::serialize(contiguous.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
         .map_err(|e| bad(path, e.to_string()))?;
     canonical_header(&mut bytes).map_err(|e| bad(path, e))?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-    }
-    let mut tmp = PathBuf::from(path);
-    tmp.as_mut_os_string().push(".tmp");
-    std::fs::write(&tmp, &bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))?;
-    Ok(())
+    atomic_file::write(path, &bytes).map_err(|e| {
+        let (path, source) = e.into_parts();
+        Error::Io { path, source }
+    })
 }
 
 /// Reads every tensor (onto the CPU) and the metadata of a safetensors file.
@@ -172,6 +169,37 @@ mod tests {
         let (back, meta) = read_safetensors(&dir.join("0.safetensors")).expect("read back");
         assert_eq!(back.len(), 5);
         assert_eq!(meta.get("key7").map(String::as_str), Some("value 7"));
+        let mut names: Vec<String> = std::fs::read_dir(&dir)
+            .expect("list")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            ["0.safetensors", "1.safetensors", "2.safetensors", "3.safetensors"],
+            "no temporary file is left"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_checkpoint_that_cannot_be_written_names_its_path() {
+        let dir = std::env::temp_dir().join(format!("driving-net-ckpt-err-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("mkdir");
+        let plain = dir.join("plain");
+        std::fs::write(&plain, b"not a folder").expect("write");
+        let path = plain.join("last.safetensors");
+        let tensors = BTreeMap::from([(
+            "w".to_owned(),
+            Tensor::zeros((2, 2), candle_core::DType::F32, &Device::Cpu).expect("tensor"),
+        )]);
+        match write_safetensors(&path, &tensors, HashMap::new()) {
+            Err(e @ Error::Io { .. }) => {
+                assert!(e.to_string().starts_with(&path.display().to_string()), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
