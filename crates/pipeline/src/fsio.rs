@@ -1,6 +1,6 @@
 //! File helpers (reading with the path in the error, writing atomically) and the progress bar.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context as _;
 
@@ -16,64 +16,14 @@ pub fn read_text(path: &Path) -> anyhow::Result<String> {
     })
 }
 
-/// Writes `bytes` to `path` atomically: into a temporary file beside it, flushed to disk, then
-/// renamed over it, so a reader never sees a half-written file, an interrupted run leaves the
-/// old one intact, and a crash after the rename keeps the new content. The temporary name
-/// carries the host, the process and a counter, so processes on several machines writing into
-/// one shared directory (`--shard`) never share one.
+/// Writes `bytes` to `path` atomically through [`atomic_file::write`]: into a temporary file
+/// beside it (created exclusively under a random name, so processes on several machines writing
+/// into one shared directory (`--shard`) never share one), synced to disk, then renamed over it
+/// and the directory synced, so a reader never sees a half-written file, an interrupted run
+/// leaves the old one intact, and a crash after the rename keeps the new content. The error
+/// names the path and the step that failed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    use std::io::Write as _;
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
-    if let Some(dir) = dir {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create directory", dir.display()))?;
-    }
-    let mut tmp = PathBuf::from(path);
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    tmp.set_file_name(format!(
-        ".{name}.tmp-{}-{}-{}",
-        host_name(),
-        std::process::id(),
-        COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
-    let written = std::fs::File::create(&tmp).and_then(|mut f| {
-        f.write_all(bytes)?;
-        f.sync_all()
-    });
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("{}: cannot write", tmp.display()));
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot move into place", path.display()))?;
-    // The rename itself is durable once the directory is synced (best effort: some file
-    // systems refuse to open a directory for it).
-    if let Some(d) = dir.and_then(|d| std::fs::File::open(d).ok()) {
-        let _ = d.sync_all();
-    }
-    Ok(())
-}
-
-/// This machine's host name (for names unique across the machines of a shared directory),
-/// `host` where the system does not tell.
-fn host_name() -> &'static str {
-    static NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-    NAME.get_or_init(|| {
-        std::fs::read_to_string("/proc/sys/kernel/hostname")
-            .ok()
-            .or_else(|| std::env::var("HOSTNAME").ok())
-            .map(|h| {
-                h.trim()
-                    .chars()
-                    .filter(char::is_ascii_alphanumeric)
-                    .collect::<String>()
-            })
-            .filter(|h| !h.is_empty())
-            .unwrap_or_else(|| "host".to_owned())
-    })
+    Ok(atomic_file::write(path, bytes)?)
 }
 
 /// The bars of every stage running at once (the pipeline runs several with `--jobs`).

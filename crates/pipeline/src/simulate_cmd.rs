@@ -1,10 +1,10 @@
 //! `ssil simulate`: drive the expert through a synthetic town and record the runs as MCAP.
 
-use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, bail};
+use atomic_file::AtomicFile;
 use clap::Args;
 use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
 use driving_sim::{
@@ -180,6 +180,33 @@ pub fn sim_vehicle(name: &str) -> anyhow::Result<driving_sim::VehicleConfig> {
     Ok(driving_sim::VehicleConfig::for_vehicle(params))
 }
 
+/// A bag being recorded: frames are encoded on a thread of their own into a temporary file
+/// beside `bag`, which [`finish_bag`] puts in place (dropped on an error, it is removed).
+///
+/// # Errors
+/// When the temporary file cannot be created or the bag's header cannot be written (naming
+/// the bag).
+pub fn bag_writer(bag: &Path) -> anyhow::Result<BackgroundWriter<BufWriter<AtomicFile>>> {
+    BackgroundWriter::new(BufWriter::new(AtomicFile::create(bag)?), WriterConfig::default())
+        .with_context(|| format!("{}: cannot write", bag.display()))
+}
+
+/// Writes what is queued and the summary of a bag of [`bag_writer`], then puts it in place at
+/// `bag` (synced, renamed, its directory synced).
+///
+/// # Errors
+/// When a frame, the summary or the file fails (naming the bag).
+pub fn finish_bag(writer: BackgroundWriter<BufWriter<AtomicFile>>, bag: &Path) -> anyhow::Result<()> {
+    writer
+        .finish()
+        .with_context(|| format!("{}: cannot write", bag.display()))?
+        .into_inner()
+        .map_err(std::io::IntoInnerError::into_error)
+        .with_context(|| format!("{}: cannot write", bag.display()))?
+        .commit()?;
+    Ok(())
+}
+
 /// Simulates and records; returns one summary per route.
 pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
     let spec = town_spec(&args.town)?;
@@ -227,10 +254,10 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         });
         let mut perturbed = Vec::new();
         let bag = args.out.join(format!("{name}-s{}-r{r}.mcap", args.seed));
-        let tmp = bag.with_extension("mcap.tmp");
-        let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
-        // Encoding and compressing frame n overlaps with simulating frame n + 1.
-        let mut writer = BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?;
+        // Encoding and compressing frame n overlaps with simulating frame n + 1. Each bag is
+        // streamed into a temporary file beside it, put in place once finished (removed when
+        // dropped on an error).
+        let mut writer = bag_writer(&bag)?;
         // In a folder of their own, so that a folder of drives read as a dataset
         // (`--dataset synthetic --root OUT`) holds only the drives.
         let view_dir_name = format!("{name}-s{}-r{r}.views", args.seed);
@@ -243,14 +270,7 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
         }
         let mut view_writers = view_bags
             .iter()
-            .map(|b| {
-                let tmp = b.with_extension("mcap.tmp");
-                let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
-                Ok((
-                    tmp,
-                    BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?,
-                ))
-            })
+            .map(|b| Ok((b, bag_writer(b)?)))
             .collect::<anyhow::Result<Vec<_>>>()?;
         let mut views = ViewsFile {
             bags: (0..args.views)
@@ -285,7 +305,7 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
             };
             if !rec.views.is_empty() {
                 views.frames.push(frames);
-                for ((v, (vtmp, w)), offsets) in rec
+                for ((v, (vbag, w)), offsets) in rec
                     .views
                     .into_iter()
                     .zip(&mut view_writers)
@@ -305,30 +325,19 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<Vec<RunSummary>> {
                         wheel_angle_rad: v.expert.wheel_angle_rad,
                     };
                     w.write_frame(frame, Some(label))
-                        .with_context(|| format!("{}: cannot write", vtmp.display()))?;
+                        .with_context(|| format!("{}: cannot write", vbag.display()))?;
                 }
             }
             writer
                 .write_frame(rec.frame, Some(label))
-                .with_context(|| format!("{}: cannot write", tmp.display()))?;
+                .with_context(|| format!("{}: cannot write", bag.display()))?;
             frames += 1;
             bar.inc(1);
         }
         bar.finish_and_clear();
-        let mut sink = writer
-            .finish()
-            .with_context(|| format!("{}: cannot write", tmp.display()))?;
-        std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
-        drop(sink);
-        std::fs::rename(&tmp, &bag).with_context(|| format!("{}: cannot move into place", bag.display()))?;
-        for ((vtmp, w), vbag) in view_writers.into_iter().zip(&view_bags) {
-            let mut sink = w
-                .finish()
-                .with_context(|| format!("{}: cannot write", vtmp.display()))?;
-            std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", vtmp.display()))?;
-            drop(sink);
-            std::fs::rename(&vtmp, vbag)
-                .with_context(|| format!("{}: cannot move into place", vbag.display()))?;
+        finish_bag(writer, &bag)?;
+        for (vbag, w) in view_writers {
+            finish_bag(w, vbag)?;
         }
         let views = if args.views > 0 {
             let file = bag.with_extension("views.json");

@@ -52,6 +52,10 @@ const PIPELINE_BASE: [&str; 4] = [
     "crates/pipeline/src/pipeline/code.rs",
 ];
 
+/// Workspace crates that every stage runs (through [`PIPELINE_BASE`]: `fsio.rs` writes every
+/// output with `atomic-file`).
+const BASE_CRATES: [&str; 1] = ["atomic-file"];
+
 /// Files of this crate that compute no stage (wiring, the report, other commands, this
 /// index's scanner); a change to them redoes nothing.
 #[cfg_attr(not(test), allow(dead_code))]
@@ -283,7 +287,7 @@ pub fn fingerprint(index: &Index, kind: StageKind) -> Fingerprint {
         .unwrap_or_default();
     let mut parts = base_parts(index);
     let mut kinds = vec![kind];
-    let mut crates: Vec<&str> = Vec::new();
+    let mut crates: Vec<&str> = BASE_CRATES.to_vec();
     while let Some(k) = kinds.pop() {
         kinds.extend_from_slice(k.upstream());
         crates.extend_from_slice(k.crates());
@@ -406,6 +410,8 @@ mod tests {
             ("datasets/towns/town10.toml", all.clone()),
             ("crates/spatial/src/lib.rs", all.clone()),
             ("Cargo.lock", all.clone()),
+            // Every stage writes its outputs through it.
+            ("crates/atomic-file/src/lib.rs", all.clone()),
             (
                 "crates/lidar-odometry/src/lib.rs",
                 vec![Labels, Train, OpenLoop, ClosedLoop],
@@ -475,6 +481,12 @@ mod tests {
             for c in k.crates() {
                 assert!(index.crates.iter().any(|x| x.name == *c), "{k:?} lists crate {c}");
             }
+        }
+        for c in BASE_CRATES {
+            assert!(
+                index.crates.iter().any(|x| x.name == c),
+                "BASE_CRATES lists crate {c}"
+            );
         }
     }
 }

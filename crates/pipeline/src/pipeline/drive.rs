@@ -3,13 +3,11 @@
 //! leaderboard's RC, infraction penalty and DS per route; a trace of every drive for the map
 //! plot, and optionally the first drive as MCAP.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
 use anyhow::{Context as _, bail};
-use dataset_mcap::{BackgroundWriter, ExpertLabel, WriterConfig};
+use dataset_mcap::ExpertLabel;
 use driving_sim::{Leaderboard, RouteScore, RouteStatus, SimConfig, Simulation, VehicleConfig, World};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -18,7 +16,7 @@ use super::learn::{INTERRUPTED, Policy};
 use super::samples::{fit_to, normalise_into};
 use super::stage::{Done, Runner, say};
 use crate::fsio::{progress_bar, write_atomic};
-use crate::simulate_cmd::{sim_vehicle, town_spec};
+use crate::simulate_cmd::{bag_writer, finish_bag, sim_vehicle, town_spec};
 
 /// One route's outcome.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -329,16 +327,10 @@ fn drive_route(
     let max_frames = frames_for(&config, route.length_m());
     let frame_period_ns = config.frame_period_ns;
     let mut sim = Simulation::new(episode.world, route, config)?;
+    // Streamed into a temporary file beside the bag, put in place once finished; dropped on an
+    // error, which removes it.
     let mut writer = match mcap {
-        Some(bag) => {
-            let tmp = bag.with_extension("mcap.tmp");
-            let file = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
-            Some((
-                BackgroundWriter::new(BufWriter::new(file), WriterConfig::default())?,
-                tmp,
-                bag,
-            ))
-        }
+        Some(bag) => Some((bag_writer(bag)?, bag)),
         None => None,
     };
     let mut pixels = policy.map(|p| vec![0f32; p.model.config().backbone.input().len()]);
@@ -392,24 +384,18 @@ fn drive_route(
             }
         }
         // Last: the frame moves to the writing thread.
-        if let Some((w, tmp, _)) = writer.as_mut() {
+        if let Some((w, bag)) = writer.as_mut() {
             let label = ExpertLabel {
                 steering_wheel_angle_rad: rec.expert.steering_wheel_angle_rad,
                 wheel_angle_rad: rec.expert.wheel_angle_rad,
             };
             w.write_frame(rec.frame, Some(label))
-                .with_context(|| format!("{}: cannot write", tmp.display()))?;
+                .with_context(|| format!("{}: cannot write", bag.display()))?;
         }
     }
     let mcap = match writer {
-        Some((w, tmp, bag)) => {
-            let mut sink = w
-                .finish()
-                .with_context(|| format!("{}: cannot write", tmp.display()))?;
-            std::io::Write::flush(&mut sink).with_context(|| format!("{}: cannot write", tmp.display()))?;
-            drop(sink);
-            std::fs::rename(&tmp, bag)
-                .with_context(|| format!("{}: cannot move into place", bag.display()))?;
+        Some((w, bag)) => {
+            finish_bag(w, bag)?;
             Some(bag.to_path_buf())
         }
         None => None,
