@@ -2,7 +2,8 @@
 
 use spatial::{AxisConvention, Trajectory};
 
-use crate::label::{LabelError, dt_s, steps};
+use crate::error::{ConfigReason, LabelError};
+use crate::label::{dt_s, steps};
 
 /// Longitudinal kinematics of frame `i`, by backward differences over the temporal interval k.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -26,8 +27,9 @@ pub fn kinematics(
     k: usize,
 ) -> Result<Vec<Kinematics>, LabelError> {
     if k == 0 {
-        return Err(LabelError::InvalidConfig(
-            "temporal interval k must be at least 1".into(),
+        return Err(LabelError::config(
+            "k",
+            ConfigReason::TooSmall { value: k, min: 1 },
         ));
     }
     let ts = trajectory.timestamps();

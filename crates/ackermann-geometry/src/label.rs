@@ -4,6 +4,7 @@ use std::fmt;
 
 use spatial::{AxisConvention, Timestamp, Trajectory, planar_yaw_rad};
 
+use crate::error::{ConfigReason, LabelError};
 use crate::geometry::{CurvatureForm, WheelAngleModel, curvature_from_motion, wheel_angle_from_curvature};
 use crate::vehicle::VehicleParams;
 
@@ -189,42 +190,51 @@ pub struct Label {
     pub status: LabelStatus,
 }
 
-/// Bad input to a labeller.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum LabelError {
-    /// A setting is out of its domain.
-    #[error("invalid labeller setting: {0}")]
-    InvalidConfig(String),
-}
-
 impl AckermannConfig {
     pub(crate) fn validate(&self) -> Result<(), LabelError> {
         if self.k == 0 {
-            return Err(LabelError::InvalidConfig(
-                "temporal interval k must be at least 1".into(),
+            return Err(LabelError::config(
+                "k",
+                ConfigReason::TooSmall {
+                    value: self.k,
+                    min: 1,
+                },
             ));
         }
         if !(self.min_step_m.is_finite() && self.min_step_m >= 0.0) {
-            return Err(LabelError::InvalidConfig(format!(
-                "min_step_m = {} must be ≥ 0",
-                self.min_step_m
-            )));
+            return Err(LabelError::config(
+                "min_step_m",
+                ConfigReason::OutOfRange {
+                    value: self.min_step_m,
+                    range: "[0, ∞)",
+                },
+            ));
         }
         if !(self.max_slip_rad > 0.0 && self.max_slip_rad <= std::f64::consts::FRAC_PI_2) {
-            return Err(LabelError::InvalidConfig(
-                "max_slip_rad must be in (0, π/2]".into(),
+            return Err(LabelError::config(
+                "max_slip_rad",
+                ConfigReason::OutOfRange {
+                    value: self.max_slip_rad,
+                    range: "(0, π/2]",
+                },
             ));
         }
         if !self.sensor_offset_right_m.is_finite() {
-            return Err(LabelError::InvalidConfig(
-                "sensor_offset_right_m must be finite".into(),
+            return Err(LabelError::config(
+                "sensor_offset_right_m",
+                ConfigReason::NotFinite {
+                    value: self.sensor_offset_right_m,
+                },
             ));
         }
         if !(self.lag_s.is_finite() && self.lag_s >= 0.0) {
-            return Err(LabelError::InvalidConfig(format!(
-                "lag_s = {} must be ≥ 0",
-                self.lag_s
-            )));
+            return Err(LabelError::config(
+                "lag_s",
+                ConfigReason::OutOfRange {
+                    value: self.lag_s,
+                    range: "[0, ∞)",
+                },
+            ));
         }
         Ok(())
     }
@@ -294,8 +304,10 @@ fn anchors(timestamps: Option<&[Timestamp]>, n: usize, lag_s: f64) -> Result<Vec
     if lag_s == 0.0 {
         return Ok((0..n).map(Some).collect());
     }
-    let ts = timestamps
-        .ok_or_else(|| LabelError::InvalidConfig(format!("lag_s = {lag_s} needs a trajectory with times")))?;
+    let ts = timestamps.ok_or(LabelError::config(
+        "lag_s",
+        ConfigReason::NeedsTimes { value: lag_s },
+    ))?;
     #[expect(
         clippy::cast_possible_truncation,
         reason = "lag_s is finite and ≥ 0 (validated): seconds of lag lie far inside i64 nanoseconds"
@@ -341,7 +353,7 @@ pub fn ackermann_labels(
     config: &AckermannConfig,
 ) -> Result<Vec<Label>, LabelError> {
     config.validate()?;
-    vehicle.validate().map_err(LabelError::InvalidConfig)?;
+    vehicle.validate()?;
     let timestamps = trajectory.timestamps();
     let anchors = anchors(timestamps, trajectory.len(), config.lag_s)?;
     let poses = trajectory.poses();

@@ -54,6 +54,7 @@
 //!
 //! What this crate does not do: no IO, no odometry, no dataset formats, no printing.
 
+mod error;
 mod geometry;
 mod kinematics;
 mod label;
@@ -61,14 +62,13 @@ mod pid;
 mod recovery;
 mod vehicle;
 
+pub use error::{ConfigReason, LabelError};
 pub use geometry::{
     CurvatureForm, WheelAngleModel, arc_motion, curvature_from_motion, curvature_from_wheel_angle,
     wheel_angle_from_curvature,
 };
 pub use kinematics::{Kinematics, kinematics};
-pub use label::{
-    AckermannConfig, Estimator, Label, LabelError, LabelRmse, LabelStatus, ackermann_labels, label_rmse,
-};
+pub use label::{AckermannConfig, Estimator, Label, LabelRmse, LabelStatus, ackermann_labels, label_rmse};
 pub use pid::{AimPoint, PidConfig, PidController, pid_labels};
 pub use recovery::{Lookahead, ViewOffset, lookahead_points, pursuit_curvature, view_label};
 pub use vehicle::{SteeringOutput, VehicleParams};

@@ -13,8 +13,9 @@ use std::collections::VecDeque;
 
 use spatial::{AxisConvention, Trajectory};
 
+use crate::error::{ConfigReason, LabelError};
 use crate::geometry::{WheelAngleModel, curvature_from_wheel_angle};
-use crate::label::{Label, LabelError, LabelStatus, dt_s};
+use crate::label::{Label, LabelStatus, dt_s};
 use crate::vehicle::VehicleParams;
 
 /// TransFuser's PID: the integral is the mean of the last `window` errors (the window starts
@@ -102,6 +103,59 @@ impl Default for PidConfig {
     }
 }
 
+impl PidConfig {
+    /// Checks the settings against `trajectory` (a time-horizon aim point needs times).
+    fn validate(&self, trajectory: &Trajectory) -> Result<(), LabelError> {
+        if self.window < 2 {
+            return Err(LabelError::config(
+                "window",
+                ConfigReason::TooSmall {
+                    value: self.window,
+                    min: 2,
+                },
+            ));
+        }
+        match self.aim {
+            AimPoint::Distance { min_distance_m }
+                if !(min_distance_m > 0.0 && min_distance_m.is_finite()) =>
+            {
+                Err(LabelError::config(
+                    "aim.min_distance_m",
+                    ConfigReason::NotPositive {
+                        value: min_distance_m,
+                    },
+                ))
+            }
+            AimPoint::Horizon { near_s, far_s }
+                if !(near_s > 0.0 && far_s >= near_s && far_s.is_finite()) =>
+            {
+                Err(match (near_s > 0.0, far_s.is_finite()) {
+                    (false, _) => {
+                        LabelError::config("aim.near_s", ConfigReason::NotPositive { value: near_s })
+                    }
+                    (true, false) => {
+                        LabelError::config("aim.far_s", ConfigReason::NotFinite { value: far_s })
+                    }
+                    (true, true) => LabelError::config(
+                        "aim.far_s",
+                        ConfigReason::Relation {
+                            value: far_s,
+                            rule: "at least",
+                            other: "aim.near_s",
+                            other_value: near_s,
+                        },
+                    ),
+                })
+            }
+            AimPoint::Horizon { near_s, .. } if trajectory.timestamps().is_none() => Err(LabelError::config(
+                "aim.near_s",
+                ConfigReason::NeedsTimes { value: near_s },
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
 /// PID-baseline labels, one per frame. Their curvature is the one the wheel angle implies,
 /// `tan(δ)/l_wb`.
 ///
@@ -113,23 +167,8 @@ pub fn pid_labels(
     vehicle: &VehicleParams,
     config: &PidConfig,
 ) -> Result<Vec<Label>, LabelError> {
-    vehicle.validate().map_err(LabelError::InvalidConfig)?;
-    let bad = |m: &str| Err(LabelError::InvalidConfig(m.to_owned()));
-    if config.window < 2 {
-        return bad("PID window must be at least 2 frames");
-    }
-    match config.aim {
-        AimPoint::Distance { min_distance_m } if !(min_distance_m > 0.0 && min_distance_m.is_finite()) => {
-            return bad("aim distance must be positive");
-        }
-        AimPoint::Horizon { near_s, far_s } if !(near_s > 0.0 && far_s >= near_s && far_s.is_finite()) => {
-            return bad("aim horizons must satisfy 0 < near ≤ far");
-        }
-        AimPoint::Horizon { .. } if trajectory.timestamps().is_none() => {
-            return bad("a time-horizon aim point needs timestamps");
-        }
-        _ => {}
-    }
+    vehicle.validate()?;
+    config.validate(trajectory)?;
     // A signed permutation: exact, unlike the same rotation as a quaternion.
     let ssil_from_axes = axes.ssil_from_self();
     let poses = trajectory.poses();

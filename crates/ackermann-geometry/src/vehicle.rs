@@ -1,5 +1,7 @@
 //! Vehicle parameters and named presets (mirrored, with sources, in `datasets/vehicles.toml`).
 
+use crate::error::{ConfigReason, LabelError};
+
 /// What the label's steering value means for this vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SteeringOutput {
@@ -94,8 +96,13 @@ impl VehicleParams {
     /// A custom vehicle.
     ///
     /// # Errors
-    /// If a value is not finite and positive, or the maximum wheel angle is not in (0°, 90°).
-    pub fn custom(wheelbase_m: f64, steering_ratio: f64, max_wheel_angle_rad: f64) -> Result<Self, String> {
+    /// [`LabelError::InvalidVehicle`] if a value is not finite and positive, or the maximum wheel
+    /// angle is not in (0, π/2).
+    pub fn custom(
+        wheelbase_m: f64,
+        steering_ratio: f64,
+        max_wheel_angle_rad: f64,
+    ) -> Result<Self, LabelError> {
         let v = Self {
             name: "custom".to_owned(),
             wheelbase_m,
@@ -110,25 +117,32 @@ impl VehicleParams {
     /// Checks the invariants of the parameters.
     ///
     /// # Errors
-    /// A message naming the offending parameter.
-    pub fn validate(&self) -> Result<(), String> {
+    /// [`LabelError::InvalidVehicle`] naming the offending parameter.
+    pub fn validate(&self) -> Result<(), LabelError> {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         if !positive(self.wheelbase_m) {
-            return Err(format!(
-                "wheelbase must be a positive number of metres, got {}",
-                self.wheelbase_m
+            return Err(LabelError::vehicle(
+                "wheelbase_m",
+                ConfigReason::NotPositive {
+                    value: self.wheelbase_m,
+                },
             ));
         }
         if !positive(self.steering_ratio) {
-            return Err(format!(
-                "steering ratio must be positive, got {}",
-                self.steering_ratio
+            return Err(LabelError::vehicle(
+                "steering_ratio",
+                ConfigReason::NotPositive {
+                    value: self.steering_ratio,
+                },
             ));
         }
         if !positive(self.max_wheel_angle_rad) || self.max_wheel_angle_rad >= std::f64::consts::FRAC_PI_2 {
-            return Err(format!(
-                "maximum wheel angle must be in (0°, 90°), got {:.3}°",
-                self.max_wheel_angle_rad.to_degrees()
+            return Err(LabelError::vehicle(
+                "max_wheel_angle_rad",
+                ConfigReason::OutOfRange {
+                    value: self.max_wheel_angle_rad,
+                    range: "(0, π/2)",
+                },
             ));
         }
         Ok(())
@@ -166,9 +180,35 @@ mod tests {
             assert_eq!(v.validate(), Ok(()));
         }
         assert!(VehicleParams::preset("custom").is_none());
-        assert!(VehicleParams::custom(0.0, 15.0, 0.5).is_err());
-        assert!(VehicleParams::custom(2.7, f64::NAN, 0.5).is_err());
-        assert!(VehicleParams::custom(2.7, 15.0, 2.0).is_err());
+        assert_eq!(
+            VehicleParams::custom(0.0, 15.0, 0.5),
+            Err(LabelError::InvalidVehicle {
+                field: "wheelbase_m",
+                reason: ConfigReason::NotPositive { value: 0.0 }
+            })
+        );
+        assert!(matches!(
+            VehicleParams::custom(2.7, f64::NAN, 0.5),
+            Err(LabelError::InvalidVehicle {
+                field: "steering_ratio",
+                reason: ConfigReason::NotPositive { value }
+            }) if value.is_nan()
+        ));
+        let wide = VehicleParams::custom(2.7, 15.0, 2.0).expect_err("over 90°");
+        assert_eq!(
+            wide,
+            LabelError::InvalidVehicle {
+                field: "max_wheel_angle_rad",
+                reason: ConfigReason::OutOfRange {
+                    value: 2.0,
+                    range: "(0, π/2)"
+                }
+            }
+        );
+        assert_eq!(
+            wide.to_string(),
+            "invalid vehicle parameter: max_wheel_angle_rad must be in (0, π/2), got 2"
+        );
         let m3 = VehicleParams::tesla_model3_carla();
         assert_eq!(m3.steering_from_wheel_angle(0.1), 0.1);
         assert!((VehicleParams::audi_q7_etron().steering_from_wheel_angle(0.1) - 1.58).abs() < 1e-12);

@@ -3,8 +3,8 @@
 #![expect(clippy::cast_possible_wrap, reason = "timestamps from small frame indices")]
 
 use ackermann_geometry::{
-    AckermannConfig, AimPoint, CurvatureForm, Estimator, Label, LabelStatus, PidConfig, VehicleParams,
-    ackermann_labels, arc_motion, kinematics, pid_labels,
+    AckermannConfig, AimPoint, ConfigReason, CurvatureForm, Estimator, Label, LabelError, LabelStatus,
+    PidConfig, VehicleParams, ackermann_labels, arc_motion, kinematics, pid_labels,
 };
 use approx::assert_relative_eq;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
@@ -252,7 +252,13 @@ fn kinematics_of_constant_acceleration_are_exact() {
             }
         }
     }
-    assert!(kinematics(&traj, AxisConvention::Ssil, 0).is_err());
+    assert_eq!(
+        kinematics(&traj, AxisConvention::Ssil, 0).unwrap_err(),
+        LabelError::InvalidConfig {
+            field: "k",
+            reason: ConfigReason::TooSmall { value: 0, min: 1 }
+        }
+    );
 }
 
 #[test]
@@ -306,9 +312,37 @@ fn pid_baseline_on_a_hand_computed_lane_shift() {
         },
         ..PidConfig::default()
     };
-    assert!(
-        pid_labels(&traj, AxisConvention::Ssil, &q7, &horizon).is_err(),
+    assert_eq!(
+        pid_labels(&traj, AxisConvention::Ssil, &q7, &horizon).unwrap_err(),
+        LabelError::InvalidConfig {
+            field: "aim.near_s",
+            reason: ConfigReason::NeedsTimes { value: 0.5 }
+        },
         "needs times"
+    );
+    let backwards = PidConfig {
+        aim: AimPoint::Horizon {
+            near_s: 1.0,
+            far_s: 0.5,
+        },
+        ..PidConfig::default()
+    };
+    assert_eq!(
+        pid_labels(&traj, AxisConvention::Ssil, &q7, &backwards)
+            .unwrap_err()
+            .to_string(),
+        "invalid labeller setting: aim.far_s must be at least aim.near_s (1), got 0.5"
+    );
+    let narrow = PidConfig {
+        window: 1,
+        ..PidConfig::default()
+    };
+    assert_eq!(
+        pid_labels(&traj, AxisConvention::Ssil, &q7, &narrow).unwrap_err(),
+        LabelError::InvalidConfig {
+            field: "window",
+            reason: ConfigReason::TooSmall { value: 1, min: 2 }
+        }
     );
 }
 
@@ -320,17 +354,32 @@ fn bad_settings_are_errors() {
         k: 0,
         ..AckermannConfig::default()
     };
-    assert!(ackermann_labels(&traj, AxisConvention::Ssil, &q7, &k0).is_err());
+    let err = ackermann_labels(&traj, AxisConvention::Ssil, &q7, &k0).unwrap_err();
+    assert_eq!(
+        err,
+        LabelError::InvalidConfig {
+            field: "k",
+            reason: ConfigReason::TooSmall { value: 0, min: 1 }
+        }
+    );
+    assert_eq!(
+        err.to_string(),
+        "invalid labeller setting: k must be at least 1, got 0"
+    );
     let mut bad_vehicle = q7.clone();
     bad_vehicle.wheelbase_m = -1.0;
-    assert!(
+    assert_eq!(
         ackermann_labels(
             &traj,
             AxisConvention::Ssil,
             &bad_vehicle,
             &AckermannConfig::default()
         )
-        .is_err()
+        .unwrap_err(),
+        LabelError::InvalidVehicle {
+            field: "wheelbase_m",
+            reason: ConfigReason::NotPositive { value: -1.0 }
+        }
     );
 }
 
@@ -496,14 +545,23 @@ fn a_lag_needs_times_and_must_not_be_negative() {
     let q7 = VehicleParams::audi_q7_etron();
     let traj = arc_trajectory(0.05, 1.0, 10, lidar_mount(), AxisConvention::Ssil);
     let untimed = Trajectory::new(traj.poses().to_vec(), None).unwrap();
-    assert!(
-        ackermann_labels(
-            &untimed,
-            AxisConvention::Ssil,
-            &q7,
-            &with(Estimator::Forward, 1, 0.2)
-        )
-        .is_err()
+    let err = ackermann_labels(
+        &untimed,
+        AxisConvention::Ssil,
+        &q7,
+        &with(Estimator::Forward, 1, 0.2),
+    )
+    .unwrap_err();
+    assert_eq!(
+        err,
+        LabelError::InvalidConfig {
+            field: "lag_s",
+            reason: ConfigReason::NeedsTimes { value: 0.2 }
+        }
+    );
+    assert_eq!(
+        err.to_string(),
+        "invalid labeller setting: lag_s = 0.2 needs a trajectory with times"
     );
     assert!(
         ackermann_labels(
@@ -515,14 +573,22 @@ fn a_lag_needs_times_and_must_not_be_negative() {
         .is_ok()
     );
     for bad in [-0.1, f64::NAN, f64::INFINITY] {
+        let err = ackermann_labels(
+            &traj,
+            AxisConvention::Ssil,
+            &q7,
+            &with(Estimator::Backward, 1, bad),
+        )
+        .unwrap_err();
         assert!(
-            ackermann_labels(
-                &traj,
-                AxisConvention::Ssil,
-                &q7,
-                &with(Estimator::Backward, 1, bad)
-            )
-            .is_err()
+            matches!(
+                err,
+                LabelError::InvalidConfig {
+                    field: "lag_s",
+                    reason: ConfigReason::OutOfRange { value, range: "[0, ∞)" },
+                } if value.to_bits() == bad.to_bits()
+            ),
+            "{err:?}"
         );
     }
 }

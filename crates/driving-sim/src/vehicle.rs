@@ -11,7 +11,7 @@
 //! (x east, y north); headings are counter-clockwise from +x; wheel and steering-wheel angles
 //! use SSIL's sign (positive = right).
 
-use ackermann_geometry::VehicleParams;
+use ackermann_geometry::{LabelError, VehicleParams};
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use spatial::Pose;
 
@@ -184,9 +184,12 @@ impl VehicleConfig {
     /// # Errors
     /// [`SimError::Config`] naming the field.
     pub fn validate(&self) -> Result<(), SimError> {
-        self.params
-            .validate()
-            .map_err(|r| SimError::config("vehicle.params", r))?;
+        self.params.validate().map_err(|e| match e {
+            LabelError::InvalidVehicle { field, reason } => {
+                SimError::config(&format!("vehicle.params.{field}"), reason.to_string())
+            }
+            other @ LabelError::InvalidConfig { .. } => SimError::config("vehicle.params", other.to_string()),
+        })?;
         let positive = |field: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
@@ -506,6 +509,15 @@ mod tests {
             epsilon = 1e-6
         );
         config.validate().expect("valid");
+        let mut bad = config.clone();
+        bad.params.wheelbase_m = 0.0;
+        assert_eq!(
+            bad.validate(),
+            Err(SimError::Config {
+                field: "vehicle.params.wheelbase_m".into(),
+                reason: "must be positive, got 0".into(),
+            })
+        );
     }
 
     #[test]

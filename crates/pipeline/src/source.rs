@@ -202,7 +202,7 @@ pub fn vehicle_from_flags(
             let (Some(wb), Some(ratio)) = (wheelbase_m, steering_ratio) else {
                 bail!("--vehicle custom needs --wheelbase-m and --steering-ratio");
             };
-            VehicleParams::custom(wb, ratio, 35f64.to_radians()).map_err(anyhow::Error::msg)?
+            VehicleParams::custom(wb, ratio, 35f64.to_radians())?
         }
         preset => {
             if wheelbase_m.is_some() || steering_ratio.is_some() {
@@ -218,7 +218,7 @@ pub fn vehicle_from_flags(
     if let Some(deg) = max_wheel_angle_deg {
         v.max_wheel_angle_rad = deg.to_radians();
     }
-    v.validate().map_err(anyhow::Error::msg)?;
+    v.validate()?;
     Ok(v)
 }
 
