@@ -1,5 +1,10 @@
 //! One flat configuration with named presets.
 
+use crate::error::{ConfigReason, OdometryError};
+
+/// The ring counts A-LOAM's feature extraction knows ([`OdometryConfig::loam_beams`]).
+const LOAM_BEAMS: [u16; 3] = [16, 32, 64];
+
 /// The residual minimised by registration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Residual {
@@ -135,56 +140,76 @@ impl OdometryConfig {
     /// Checks the settings.
     ///
     /// # Errors
-    /// A message naming the setting that is out of its domain.
-    pub fn validate(&self) -> Result<(), String> {
+    /// [`OdometryError::InvalidConfig`] naming the first setting that is out of its domain.
+    pub fn validate(&self) -> Result<(), OdometryError> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let bad = |field, reason| Err(OdometryError::config(field, reason));
+        let not_positive = |field, value| bad(field, ConfigReason::NotPositive { value });
+        let too_small = |field, value, min| bad(field, ConfigReason::TooSmall { value, min });
+        let out_of_range = |field, value, range| bad(field, ConfigReason::OutOfRange { value, range });
         if !(pos(self.max_range_m) && nonneg(self.min_range_m) && self.min_range_m < self.max_range_m) {
-            return Err(format!(
-                "need 0 <= min_range_m ({}) < max_range_m ({})",
-                self.min_range_m, self.max_range_m
-            ));
+            return match (pos(self.max_range_m), nonneg(self.min_range_m)) {
+                (false, _) => not_positive("max_range_m", self.max_range_m),
+                (true, false) => out_of_range("min_range_m", self.min_range_m, "[0, ∞)"),
+                (true, true) => bad(
+                    "min_range_m",
+                    ConfigReason::Relation {
+                        value: self.min_range_m,
+                        rule: "below",
+                        other: "max_range_m",
+                        other_value: self.max_range_m,
+                    },
+                ),
+            };
         }
         if !pos(self.voxel_size_m) {
-            return Err(format!(
-                "voxel_size_m must be positive, got {}",
-                self.voxel_size_m
-            ));
+            return not_positive("voxel_size_m", self.voxel_size_m);
         }
-        if !pos(self.map_downsample_factor) || !pos(self.source_downsample_factor) {
-            return Err("downsample factors must be positive".into());
+        if !pos(self.map_downsample_factor) {
+            return not_positive("map_downsample_factor", self.map_downsample_factor);
+        }
+        if !pos(self.source_downsample_factor) {
+            return not_positive("source_downsample_factor", self.source_downsample_factor);
         }
         if self.max_points_per_voxel == 0 {
-            return Err("max_points_per_voxel must be at least 1".into());
+            return too_small("max_points_per_voxel", self.max_points_per_voxel, 1);
         }
-        if !pos(self.initial_threshold_m) || !nonneg(self.min_motion_m) {
-            return Err("initial_threshold_m must be positive and min_motion_m non-negative".into());
+        if !pos(self.initial_threshold_m) {
+            return not_positive("initial_threshold_m", self.initial_threshold_m);
+        }
+        if !nonneg(self.min_motion_m) {
+            return out_of_range("min_motion_m", self.min_motion_m, "[0, ∞)");
         }
         if !nonneg(self.forward_search_m) || self.forward_search_m > 50.0 {
-            return Err(format!(
-                "forward_search_m must be in [0, 50], got {}",
-                self.forward_search_m
-            ));
+            return out_of_range("forward_search_m", self.forward_search_m, "[0, 50]");
         }
-        if ![16, 32, 64].contains(&self.loam_beams) {
-            return Err(format!(
-                "loam_beams must be 16, 32 or 64, got {}",
-                self.loam_beams
-            ));
+        if !LOAM_BEAMS.contains(&self.loam_beams) {
+            return bad(
+                "loam_beams",
+                ConfigReason::NotOneOf {
+                    value: self.loam_beams,
+                    allowed: &LOAM_BEAMS,
+                },
+            );
         }
         if !nonneg(self.point_weight) {
-            return Err("point_weight must be a finite number ≥ 0".into());
+            return out_of_range("point_weight", self.point_weight, "[0, ∞)");
         }
         if self.kernel_floor_m.is_nan() || self.kernel_floor_m <= 0.0 {
-            return Err("kernel_floor_m must be positive (infinity disables annealing)".into());
+            // Infinity is accepted: it disables annealing.
+            return out_of_range("kernel_floor_m", self.kernel_floor_m, "(0, ∞]");
         }
-        if self.max_iterations == 0 || !pos(self.convergence) {
-            return Err("max_iterations must be ≥ 1 and convergence positive".into());
+        if self.max_iterations == 0 {
+            return too_small("max_iterations", self.max_iterations, 1);
+        }
+        if !pos(self.convergence) {
+            return not_positive("convergence", self.convergence);
         }
         if let DeskewMode::Auto { sweep_period_s } = self.deskew
             && !pos(sweep_period_s)
         {
-            return Err(format!("sweep_period_s must be positive, got {sweep_period_s}"));
+            return not_positive("sweep_period_s", sweep_period_s);
         }
         Ok(())
     }

@@ -21,6 +21,7 @@
 mod adaptive_threshold;
 mod config;
 pub mod deskew;
+mod error;
 pub mod loam;
 mod odometry;
 pub mod preprocess;
@@ -30,7 +31,8 @@ mod voxel_map;
 
 pub use adaptive_threshold::AdaptiveThreshold;
 pub use config::{DeskewMode, OdometryConfig, Residual};
-pub use odometry::{FrameResult, FrameWarning, Odometry, OdometryError};
+pub use error::{ConfigReason, OdometryError};
+pub use odometry::{FrameResult, FrameWarning, Odometry};
 pub use registration::{Degeneracy, Registration};
 pub use voxel_map::{Candidates, VoxelMap};
 

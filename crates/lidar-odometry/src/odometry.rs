@@ -6,18 +6,11 @@ use spatial::{Pose, Timestamp};
 use crate::adaptive_threshold::AdaptiveThreshold;
 use crate::config::{DeskewMode, OdometryConfig, Residual};
 use crate::deskew::{azimuth_times, deskew};
+use crate::error::OdometryError;
 use crate::loam;
 use crate::preprocess::{crop, voxel_downsample};
 use crate::registration::{Degeneracy, RegistrationParams, register};
 use crate::{Point, VoxelMap};
-
-/// Bad settings.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum OdometryError {
-    /// A configuration value is out of its domain.
-    #[error("invalid odometry setting: {0}")]
-    InvalidConfig(String),
-}
 
 /// Something the caller must know about one frame; the pose is still returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,7 +63,7 @@ impl Odometry {
     /// # Errors
     /// If the configuration is invalid.
     pub fn new(config: OdometryConfig) -> Result<Self, OdometryError> {
-        config.validate().map_err(OdometryError::InvalidConfig)?;
+        config.validate()?;
         Ok(Self {
             map: VoxelMap::new(config.voxel_size_m, config.max_points_per_voxel),
             coarse_map: VoxelMap::new(4.0 * config.voxel_size_m, config.max_points_per_voxel),

@@ -6,7 +6,9 @@ mod common;
 use common::{Shape, error, scan, single_wall, street, tunnel};
 use lidar_odometry::preprocess::voxel_downsample;
 use lidar_odometry::registration::register;
-use lidar_odometry::{Odometry, OdometryConfig, Point, RegistrationParams, Residual, VoxelMap};
+use lidar_odometry::{
+    ConfigReason, Odometry, OdometryConfig, OdometryError, Point, RegistrationParams, Residual, VoxelMap,
+};
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use spatial::Pose;
 
@@ -192,13 +194,106 @@ fn empty_scans_give_a_typed_warning_and_the_prediction() {
     let r = odom.register(&empty);
     assert_eq!(r.warning, Some(lidar_odometry::FrameWarning::EmptyScan));
     assert_eq!(r.first_from_sensor, Pose::identity());
-    assert!(
-        Odometry::new(OdometryConfig {
-            voxel_size_m: -1.0,
-            ..OdometryConfig::default()
-        })
-        .is_err()
+    let err = Odometry::new(OdometryConfig {
+        voxel_size_m: -1.0,
+        ..OdometryConfig::default()
+    })
+    .unwrap_err();
+    assert_eq!(
+        err,
+        OdometryError::InvalidConfig {
+            field: "voxel_size_m",
+            reason: ConfigReason::NotPositive { value: -1.0 }
+        }
     );
+    assert_eq!(
+        err.to_string(),
+        "invalid odometry setting: voxel_size_m must be positive, got -1"
+    );
+}
+
+#[test]
+fn each_bad_setting_is_named_with_its_value() {
+    let check = |config: OdometryConfig, field: &'static str, reason: ConfigReason| {
+        assert_eq!(
+            config.validate(),
+            Err(OdometryError::InvalidConfig { field, reason })
+        );
+    };
+    let base = OdometryConfig::default;
+    check(
+        OdometryConfig {
+            min_range_m: 120.0,
+            max_range_m: 100.0,
+            ..base()
+        },
+        "min_range_m",
+        ConfigReason::Relation {
+            value: 120.0,
+            rule: "below",
+            other: "max_range_m",
+            other_value: 100.0,
+        },
+    );
+    check(
+        OdometryConfig {
+            max_range_m: 0.0,
+            ..base()
+        },
+        "max_range_m",
+        ConfigReason::NotPositive { value: 0.0 },
+    );
+    check(
+        OdometryConfig {
+            source_downsample_factor: 0.0,
+            ..base()
+        },
+        "source_downsample_factor",
+        ConfigReason::NotPositive { value: 0.0 },
+    );
+    check(
+        OdometryConfig {
+            max_points_per_voxel: 0,
+            ..base()
+        },
+        "max_points_per_voxel",
+        ConfigReason::TooSmall { value: 0, min: 1 },
+    );
+    check(
+        OdometryConfig {
+            forward_search_m: 60.0,
+            ..base()
+        },
+        "forward_search_m",
+        ConfigReason::OutOfRange {
+            value: 60.0,
+            range: "[0, 50]",
+        },
+    );
+    check(
+        OdometryConfig {
+            loam_beams: 48,
+            ..base()
+        },
+        "loam_beams",
+        ConfigReason::NotOneOf {
+            value: 48,
+            allowed: &[16, 32, 64],
+        },
+    );
+    check(
+        OdometryConfig {
+            max_iterations: 0,
+            ..base()
+        },
+        "max_iterations",
+        ConfigReason::TooSmall { value: 0, min: 1 },
+    );
+    let infinite_floor = OdometryConfig {
+        kernel_floor_m: f64::INFINITY,
+        ..base()
+    };
+    assert_eq!(infinite_floor.validate(), Ok(()), "infinity disables annealing");
 }
 
 #[test]

@@ -173,7 +173,7 @@ pub fn resolve_config(
         }
         Some(other) => return Err(at(format!("deskew must be \"off\" or \"auto\", not `{other}`"))),
     }
-    cfg.validate().map_err(at)?;
+    cfg.validate().map_err(|e| at(e.to_string()))?;
     Ok(cfg)
 }
 
