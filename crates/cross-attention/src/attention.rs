@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use tensor_kernels::ops;
 
 use crate::linear::{LayerNorm, Linear};
-use crate::{Error, Result};
+use crate::{ConfigReason, Error, Result};
 
 /// The sizes of one transformer block.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -34,11 +34,33 @@ impl BlockConfig {
     }
 
     fn validate(&self) -> Result<()> {
-        if self.n_heads == 0 || self.d_model == 0 || !self.d_model.is_multiple_of(self.n_heads) {
-            return Err(Error::Config(format!(
-                "d_model {} must be a positive multiple of n_heads {}",
-                self.d_model, self.n_heads
-            )));
+        if self.n_heads == 0 {
+            return Err(Error::config(
+                "n_heads",
+                ConfigReason::TooSmall {
+                    value: self.n_heads,
+                    min: 1,
+                },
+            ));
+        }
+        if self.d_model == 0 {
+            return Err(Error::config(
+                "d_model",
+                ConfigReason::TooSmall {
+                    value: self.d_model,
+                    min: 1,
+                },
+            ));
+        }
+        if !self.d_model.is_multiple_of(self.n_heads) {
+            return Err(Error::config(
+                "d_model",
+                ConfigReason::NotMultiple {
+                    value: self.d_model,
+                    of: "n_heads",
+                    of_value: self.n_heads,
+                },
+            ));
         }
         Ok(())
     }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::attention::{BlockConfig, CrossAttentionBlock, check_tokens};
 use crate::linear::{LayerNorm, Linear};
-use crate::{Error, Result, instruction};
+use crate::{ConfigReason, Error, Result, instruction};
 
 /// How the instruction becomes CACA's keys and values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -109,7 +109,13 @@ impl Caca {
             KeyValueForm::PaperTiled { .. } => d,
         };
         if config.key_values.tokens() == 0 {
-            return Err(Error::Config("CACA needs at least one key/value token".into()));
+            return Err(Error::config(
+                "key_values.m",
+                ConfigReason::TooSmall {
+                    value: config.key_values.tokens(),
+                    min: 1,
+                },
+            ));
         }
         let instruction = Linear::new(config.n_instructions, width, vb.pp("instruction"))?;
         let blocks = (0..config.n_blocks)

@@ -56,7 +56,7 @@ mod self_attention;
 
 pub use attention::{BlockConfig, CrossAttentionBlock, MultiHeadAttention, SelfAttentionBlock};
 pub use caca::{Caca, CacaConfig, CacaOutput, KeyValueForm};
-pub use error::{Error, Result};
+pub use error::{ConfigReason, Error, Result};
 pub use instruction::N_INSTRUCTIONS;
 pub use linear::{LayerNorm, Linear, Mlp, MlpConfig};
 pub use selection::{ModuleSelection, SelectionConfig};

@@ -5,7 +5,7 @@ use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 use crate::linear::{Mlp, MlpConfig};
-use crate::{Error, Result, instruction};
+use crate::{ConfigReason, Error, Result, instruction};
 
 /// The configuration of [`ModuleSelection`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -44,7 +44,13 @@ impl ModuleSelection {
     /// With no branch, or when the variable store refuses a shape.
     pub fn new(config: &SelectionConfig, vb: VarBuilder) -> Result<Self> {
         if config.n_instructions == 0 {
-            return Err(Error::Config("module selection needs a branch".into()));
+            return Err(Error::config(
+                "n_instructions",
+                ConfigReason::TooSmall {
+                    value: config.n_instructions,
+                    min: 1,
+                },
+            ));
         }
         let vb = vb.pp("branches");
         let branches = (0..config.n_instructions)

@@ -6,8 +6,8 @@
 use candle_core::{D, DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use cross_attention::{
-    BlockConfig, Caca, CacaConfig, KeyValueForm, ModuleSelection, SelectionConfig, SelfAttentionConditioning,
-    SelfAttentionConfig,
+    BlockConfig, Caca, CacaConfig, ConfigReason, Error, KeyValueForm, ModuleSelection, SelectionConfig,
+    SelfAttentionConditioning, SelfAttentionConfig,
 };
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
@@ -183,6 +183,18 @@ fn selection_routes_each_instruction_to_its_own_branch() {
         }
     }
     assert!(sel.forward(&feat, &[0, 1, 2, 4]).is_err());
+    let none = SelectionConfig {
+        n_instructions: 0,
+        ..SelectionConfig::steering(8)
+    };
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    assert!(matches!(
+        ModuleSelection::new(&none, vb.pp("none")),
+        Err(Error::Config {
+            field: "n_instructions",
+            reason: ConfigReason::TooSmall { value: 0, min: 1 }
+        })
+    ));
 }
 
 #[test]
@@ -258,7 +270,40 @@ fn shapes_and_errors() {
         block: odd,
         ..CacaConfig::paper(6)
     };
-    assert!(Caca::new(&cfg, vb.pp("odd")).is_err());
+    let err = Caca::new(&cfg, vb.pp("odd")).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            Error::Config {
+                field: "d_model",
+                reason: ConfigReason::NotMultiple {
+                    value: 6,
+                    of: "n_heads",
+                    of_value: 4
+                }
+            }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(
+        err.to_string(),
+        "invalid configuration: d_model must be a multiple of n_heads (4), got 6"
+    );
+    let no_tokens = CacaConfig {
+        key_values: KeyValueForm::DistinctTokens { m: 0 },
+        ..CacaConfig::paper(D_MODEL)
+    };
+    let err = Caca::new(&no_tokens, vb.pp("empty")).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            Error::Config {
+                field: "key_values.m",
+                reason: ConfigReason::TooSmall { value: 0, min: 1 }
+            }
+        ),
+        "{err:?}"
+    );
     let sa =
         SelfAttentionConditioning::new(&SelfAttentionConfig::cil_pp(D_MODEL, TOKENS), vb.pp("sa")).unwrap();
     assert!(
