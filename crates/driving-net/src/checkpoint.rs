@@ -34,11 +34,32 @@ fn bad(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
+/// Why [`canonical_header`] cannot rewrite a header. The bytes are those `safetensors` has just
+/// serialised, so each of these is a bug there or here, not bad input.
+#[derive(Debug, thiserror::Error)]
+enum HeaderError {
+    /// Fewer than the 8 bytes of the header length.
+    #[error("no header length")]
+    NoLength,
+    /// A header length that does not fit a `usize`.
+    #[error("header length {0} does not fit a usize")]
+    LengthOverflow(u64),
+    /// A header length past the end of the bytes.
+    #[error("header longer than the file")]
+    Truncated,
+    /// A header that is not JSON.
+    #[error("header: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A sorted header that no longer fits the space of the original.
+    #[error("canonical header longer than the original")]
+    Grew,
+}
+
 /// Rewrites the JSON header of serialised safetensors bytes with every object's keys sorted, so
 /// the same tensors and metadata always give the same bytes (`safetensors` takes the metadata
 /// as a `HashMap`, whose order changes from run to run; content hashes of checkpoints, which
 /// the pipeline's stage cache relies on, need byte-identical files).
-fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), String> {
+fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), HeaderError> {
     fn sorted(v: serde_json::Value) -> serde_json::Value {
         match v {
             serde_json::Value::Object(map) => {
@@ -52,13 +73,14 @@ fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), String> {
     let len_bytes: [u8; 8] = bytes
         .get(..8)
         .and_then(|b| b.try_into().ok())
-        .ok_or("no header length")?;
-    let n = usize::try_from(u64::from_le_bytes(len_bytes)).map_err(|e| e.to_string())?;
-    let header = bytes.get(8..8 + n).ok_or("header longer than the file")?;
-    let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
-    let mut canonical = serde_json::to_vec(&sorted(value)).map_err(|e| e.to_string())?;
+        .ok_or(HeaderError::NoLength)?;
+    let len = u64::from_le_bytes(len_bytes);
+    let n = usize::try_from(len).map_err(|_| HeaderError::LengthOverflow(len))?;
+    let header = bytes.get(8..8 + n).ok_or(HeaderError::Truncated)?;
+    let value: serde_json::Value = serde_json::from_slice(header)?;
+    let mut canonical = serde_json::to_vec(&sorted(value))?;
     if canonical.len() > n {
-        return Err("canonical header longer than the original".into());
+        return Err(HeaderError::Grew);
     }
     canonical.resize(n, b' ');
     bytes[8..8 + n].copy_from_slice(&canonical);
@@ -84,7 +106,7 @@ pub fn write_safetensors(
         .collect::<Result<Vec<(String, Tensor)>>>()?;
     let mut bytes = safetensors::serialize(contiguous.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
         .map_err(|e| bad(path, e.to_string()))?;
-    canonical_header(&mut bytes).map_err(|e| bad(path, e))?;
+    canonical_header(&mut bytes).map_err(|e| bad(path, e.to_string()))?;
     atomic_file::write(path, &bytes).map_err(|e| {
         let (path, source) = e.into_parts();
         Error::Io { path, source }
@@ -120,7 +142,7 @@ pub fn read_safetensors_on(
 /// # Errors
 /// When the configuration cannot be serialised.
 pub fn model_metadata(config: &NetConfig) -> Result<HashMap<String, String>> {
-    let json = serde_json::to_string(config).map_err(|e| Error::Config(e.to_string()))?;
+    let json = serde_json::to_string(config).map_err(Error::Json)?;
     Ok(HashMap::from([
         ("format".to_string(), "pt".to_string()),
         (KIND_KEY.to_string(), MODEL_KIND.to_string()),
@@ -142,6 +164,26 @@ pub fn net_config_of(path: &Path, metadata: &HashMap<String, String>) -> Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_header_that_cannot_be_sorted_is_a_typed_error() {
+        assert!(matches!(
+            canonical_header(&mut [0u8; 4]),
+            Err(HeaderError::NoLength)
+        ));
+        let mut long = 100u64.to_le_bytes().to_vec();
+        long.extend_from_slice(b"{}");
+        assert!(matches!(canonical_header(&mut long), Err(HeaderError::Truncated)));
+        let mut not_json = 2u64.to_le_bytes().to_vec();
+        not_json.extend_from_slice(b"{,");
+        assert!(matches!(
+            canonical_header(&mut not_json),
+            Err(HeaderError::Json(_))
+        ));
+        let mut padded = 9u64.to_le_bytes().to_vec();
+        padded.extend_from_slice(br#"{"b":1}  "#);
+        canonical_header(&mut padded).expect("sorted");
+    }
 
     #[test]
     fn the_same_tensors_and_metadata_always_give_the_same_bytes() {

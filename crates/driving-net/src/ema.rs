@@ -10,7 +10,7 @@ use std::collections::{BTreeMap, HashMap};
 use candle_core::Tensor;
 
 use crate::params::ParamStore;
-use crate::{Error, Result};
+use crate::{ConfigReason, Error, Result};
 
 /// The moving average of every variable of a [`ParamStore`], by name.
 #[derive(Debug, Clone)]
@@ -34,7 +34,13 @@ impl WeightAverage {
     /// A decay outside `(0, 1)`.
     pub fn from_values(values: BTreeMap<String, Tensor>, decay: f64) -> Result<Self> {
         if !(decay > 0.0 && decay < 1.0) {
-            return Err(Error::Config(format!("EMA decay {decay} is not in (0, 1)")));
+            return Err(Error::config(
+                "ema_decay",
+                ConfigReason::OutOfRange {
+                    value: decay,
+                    range: "(0, 1)",
+                },
+            ));
         }
         Ok(Self { decay, values })
     }
@@ -53,18 +59,19 @@ impl WeightAverage {
     pub fn update(&mut self, params: &ParamStore) -> Result<()> {
         let vars = params.vars()?;
         if vars.len() != self.values.len() {
-            return Err(Error::Config(format!(
-                "EMA of {} variables updated from {}",
-                self.values.len(),
-                vars.len()
-            )));
+            return Err(Error::EmaCount {
+                held: self.values.len(),
+                given: vars.len(),
+            });
         }
         let d = self.decay;
         for (name, var) in vars {
-            let avg = self
-                .values
-                .get_mut(&name)
-                .ok_or_else(|| Error::Config(format!("EMA has no variable {name}")))?;
+            let Some(avg) = self.values.get_mut(&name) else {
+                return Err(Error::MissingTensor {
+                    what: "EMA variable",
+                    name,
+                });
+            };
             *avg = (avg.affine(d, 0.0)? + var.as_tensor().detach().affine(1.0 - d, 0.0)?)?;
         }
         Ok(())
@@ -133,7 +140,17 @@ mod tests {
     fn bad_decays_and_other_stores_are_errors() {
         let p = store(1.0);
         for d in [0.0, 1.0, -0.5, f64::NAN] {
-            assert!(WeightAverage::new(&p, d).is_err(), "decay {d}");
+            let err = WeightAverage::new(&p, d).expect_err("bad decay");
+            assert!(
+                matches!(
+                    err,
+                    Error::Config {
+                        field: "ema_decay",
+                        reason: ConfigReason::OutOfRange { value, range: "(0, 1)" },
+                    } if value.to_bits() == d.to_bits()
+                ),
+                "decay {d}: {err:?}"
+            );
         }
         let mut e = WeightAverage::new(&p, 0.5).expect("valid");
         let other = ParamStore::new(0);
@@ -141,9 +158,21 @@ mod tests {
             .var_builder()
             .get_with_hints((2, 3), "v", candle_nn::Init::Const(0.0))
             .expect("created");
+        let err = e.update(&other).expect_err("no variable v");
         assert!(
-            e.update(&other)
-                .is_err_and(|err| err.to_string().contains("no variable v"))
+            matches!(&err, Error::MissingTensor { what: "EMA variable", name } if name == "v"),
+            "{err:?}"
         );
+        assert_eq!(err.to_string(), "missing EMA variable v");
+        let two = ParamStore::new(0);
+        for name in ["w", "v"] {
+            two.var_builder()
+                .get_with_hints((2, 3), name, candle_nn::Init::Const(0.0))
+                .expect("created");
+        }
+        assert!(matches!(
+            e.update(&two),
+            Err(Error::EmaCount { held: 1, given: 2 })
+        ));
     }
 }

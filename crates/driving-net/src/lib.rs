@@ -59,7 +59,7 @@ mod train;
 mod transfuser;
 
 pub use ema::WeightAverage;
-pub use error::{Error, Result};
+pub use error::{ConfigReason, Error, Result};
 pub use image::ImageShape;
 pub use model::Model;
 pub use net::{BackboneConfig, ConditioningConfig, DrivingNet, NetConfig, Readout};

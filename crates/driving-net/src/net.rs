@@ -367,7 +367,8 @@ impl DrivingNet {
         let feature = self.readout(&conditioned)?;
         match &self.head {
             Some(head) => Ok(head.forward(&feature)?),
-            None => Err(Error::Config("network without a head".into())),
+            // `new` leaves out the head only for module selection, which returned above.
+            None => unreachable!("a network without module selection has a head"),
         }
     }
 }

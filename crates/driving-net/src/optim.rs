@@ -87,7 +87,8 @@ impl Moments {
         }
         match self {
             Self::Host { m, v } => Ok((m.as_mut_slice(), v.as_mut_slice())),
-            Self::OnDevice { .. } => Err(Error::Config("optimizer moments did not move to the host".into())),
+            // The `if let` above has just replaced `OnDevice` by `Host`.
+            Self::OnDevice { .. } => unreachable!("optimizer moments were just moved to the host"),
         }
     }
 
@@ -290,16 +291,25 @@ impl AdamW {
     /// into host buffers for a variable on the CPU, onto the variable's device otherwise.
     ///
     /// # Errors
-    /// [`Error::Config`] when a moment is missing or mis-sized.
+    /// [`Error::MissingTensor`] when a moment is missing, [`Error::TensorSize`] when it has the
+    /// wrong number of elements.
     pub fn load_state(&mut self, tensors: &HashMap<String, Tensor>, step: u64) -> Result<()> {
         for ((name, var), moments) in self.vars.iter().zip(&mut self.moments) {
             let get = |prefix: &str| -> Result<&Tensor> {
                 let key = format!("{prefix}.{name}");
-                let t = tensors
-                    .get(&key)
-                    .ok_or_else(|| Error::Config(format!("missing optimizer state {key}")))?;
+                let Some(t) = tensors.get(&key) else {
+                    return Err(Error::MissingTensor {
+                        what: "optimizer state",
+                        name: key,
+                    });
+                };
                 if t.elem_count() != var.elem_count() {
-                    return Err(Error::Config(format!("optimizer state {key}: wrong size")));
+                    return Err(Error::TensorSize {
+                        what: "optimizer state",
+                        name: key,
+                        expected: var.elem_count(),
+                        got: t.elem_count(),
+                    });
                 }
                 Ok(t)
             };

@@ -148,22 +148,30 @@ impl ParamStore {
     /// device: they are converted to each variable's dtype and copied onto its device.
     ///
     /// # Errors
-    /// [`Error::Config`] naming the first missing, extra or mis-shaped tensor.
+    /// [`Error::UnknownTensor`], [`Error::MissingTensor`] or [`Error::TensorShape`] naming the
+    /// first extra, missing or mis-shaped tensor.
     pub fn assign(&self, values: &HashMap<String, Tensor>) -> Result<()> {
         let vars = self.lock()?;
         if let Some(extra) = values.keys().find(|k| !vars.contains_key(*k)) {
-            return Err(Error::Config(format!("unknown parameter {extra}")));
+            return Err(Error::UnknownTensor {
+                what: "parameter",
+                name: extra.clone(),
+            });
         }
         for (name, var) in vars.iter() {
             let Some(t) = values.get(name) else {
-                return Err(Error::Config(format!("missing parameter {name}")));
+                return Err(Error::MissingTensor {
+                    what: "parameter",
+                    name: name.clone(),
+                });
             };
             if t.dims() != var.dims() {
-                return Err(Error::Config(format!(
-                    "parameter {name}: shape {:?}, expected {:?}",
-                    t.dims(),
-                    var.dims()
-                )));
+                return Err(Error::TensorShape {
+                    what: "parameter",
+                    name: name.clone(),
+                    expected: var.dims().to_vec(),
+                    got: t.dims().to_vec(),
+                });
             }
             var.set(&t.to_dtype(var.dtype())?.to_device(var.device())?)?;
         }
@@ -204,5 +212,50 @@ impl SimpleBackend for ParamStore {
 
     fn contains_tensor(&self, name: &str) -> bool {
         self.vars.lock().is_ok_and(|v| v.contains_key(name))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn store() -> ParamStore {
+        let p = ParamStore::new(0);
+        p.var_builder()
+            .get_with_hints((2, 3), "w", Init::Const(0.0))
+            .expect("created");
+        p
+    }
+
+    fn zeros(dims: &[usize]) -> Tensor {
+        Tensor::zeros(dims, DType::F32, &Device::Cpu).expect("tensor")
+    }
+
+    #[test]
+    fn assign_names_the_unknown_missing_or_mis_shaped_tensor() {
+        let p = store();
+        p.assign(&HashMap::from([("w".to_owned(), zeros(&[2, 3]))]))
+            .expect("assigned");
+        let extra = HashMap::from([("w".to_owned(), zeros(&[2, 3])), ("x".to_owned(), zeros(&[1]))]);
+        assert!(matches!(
+            p.assign(&extra),
+            Err(Error::UnknownTensor { what: "parameter", name }) if name == "x"
+        ));
+        assert!(matches!(
+            p.assign(&HashMap::new()),
+            Err(Error::MissingTensor { what: "parameter", name }) if name == "w"
+        ));
+        let err = p
+            .assign(&HashMap::from([("w".to_owned(), zeros(&[3, 2]))]))
+            .expect_err("transposed");
+        assert!(
+            matches!(
+                &err,
+                Error::TensorShape { what: "parameter", name, expected, got }
+                    if name == "w" && expected == &[2, 3] && got == &[3, 2]
+            ),
+            "{err:?}"
+        );
+        assert_eq!(err.to_string(), "parameter w: shape [3, 2], expected [2, 3]");
     }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use tensor_kernels::conv::{Conv2d, ConvGeometry, conv_relu_stack};
 
 use crate::image::ImageShape;
-use crate::{Error, Result};
+use crate::{ConfigReason, Error, Result};
 
 /// One convolution of the stack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -88,16 +88,20 @@ impl PilotNetConfig {
             match (g.out_size(h), g.out_size(w)) {
                 (Some(oh), Some(ow)) => (h, w) = (oh, ow),
                 _ => {
-                    return Err(Error::Config(format!(
-                        "PilotNet conv {i} ({}×{}) does not fit a {h}×{w} input",
-                        c.kernel, c.kernel
-                    )));
+                    return Err(Error::config(
+                        "convs",
+                        ConfigReason::KernelTooLarge {
+                            index: i,
+                            kernel: c.kernel,
+                            input: (h, w),
+                        },
+                    ));
                 }
             }
         }
         match self.convs.last() {
             Some(last) => Ok((h, w, last.channels)),
-            None => Err(Error::Config("PilotNet needs a convolution".into())),
+            None => Err(Error::config("convs", ConfigReason::Empty)),
         }
     }
 }

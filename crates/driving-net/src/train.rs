@@ -34,7 +34,7 @@ use crate::net::NetConfig;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::sample::{SampleSource, load_batch_on};
 use crate::schedule::LrSchedule;
-use crate::{Error, Result};
+use crate::{ConfigReason, Error, Result};
 
 /// The training configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -245,7 +245,7 @@ fn weighted_mse(pred: &Tensor, targets: &Tensor, weights: &[f32]) -> Result<Tens
 pub fn evaluate_mse(model: &Model, source: &dyn SampleSource, batch_size: usize) -> Result<f64> {
     let n = source.len();
     if n == 0 {
-        return Err(Error::Config("evaluation on an empty set".into()));
+        return Err(Error::EmptySet { what: "evaluation" });
     }
     let mut sum = 0.0;
     let indices: Vec<usize> = (0..n).collect();
@@ -283,16 +283,24 @@ impl Trainer {
     /// # Errors
     /// When the batch size is 0 or no variable matches `config.trainable`.
     pub fn from_model(model: Model, config: TrainConfig) -> Result<Self> {
-        if config.batch_size == 0 || config.eval_batch_size == 0 {
-            return Err(Error::Config("batch sizes must be positive".into()));
+        for (field, value) in [
+            ("batch_size", config.batch_size),
+            ("eval_batch_size", config.eval_batch_size),
+        ] {
+            if value == 0 {
+                return Err(Error::config(field, ConfigReason::TooSmall { value, min: 1 }));
+            }
         }
         let mut vars = model.params().vars()?;
         if let Some(prefixes) = &config.trainable {
             vars.retain(|(name, _)| prefixes.iter().any(|p| name.starts_with(p.as_str())));
             if vars.is_empty() {
-                return Err(Error::Config(format!(
-                    "no variable starts with any of {prefixes:?}"
-                )));
+                return Err(Error::config(
+                    "trainable",
+                    ConfigReason::NoMatch {
+                        prefixes: prefixes.clone(),
+                    },
+                ));
             }
         }
         let optimizer = AdamW::new(vars, config.optimizer);
@@ -495,10 +503,10 @@ impl Trainer {
         let n = train.len();
         let steps_per_epoch = self.steps_per_epoch(n);
         if steps_per_epoch == 0 {
-            return Err(Error::Config(format!(
-                "{n} training samples give no batch of {}",
-                self.config.batch_size
-            )));
+            return Err(Error::NoBatch {
+                samples: n,
+                batch_size: self.config.batch_size,
+            });
         }
         let total_steps = (steps_per_epoch * self.config.epochs) as u64;
         let base_lr = self.config.optimizer.lr;
@@ -510,7 +518,10 @@ impl Trainer {
                 .state
                 .epoch_rng_pos
                 .parse()
-                .map_err(|_| Error::Config("corrupt RNG position".into()))?;
+                .map_err(|_| Error::CorruptState {
+                    field: "epoch_rng_pos",
+                    value: self.state.epoch_rng_pos.clone(),
+                })?;
             self.rng.set_word_pos(pos);
             let order = permutation(&mut self.rng, n);
             while self.state.step_in_epoch < steps_per_epoch {
@@ -603,5 +614,5 @@ fn model_names(model: &Model) -> Result<Vec<String>> {
 }
 
 fn to_json<T: Serialize>(value: &T) -> Result<String> {
-    serde_json::to_string(value).map_err(|e| Error::Config(e.to_string()))
+    serde_json::to_string(value).map_err(Error::Json)
 }

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use tensor_kernels::conv::{Conv2d, ConvGeometry};
 
 use crate::image::ImageShape;
-use crate::{Error, Result};
+use crate::{ConfigReason, Error, Result};
 
 /// The configuration of [`LatentTransFuser`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -119,35 +119,71 @@ impl TransFuserConfig {
     /// [`Error::Config`] naming the first problem.
     pub fn validate(&self) -> Result<()> {
         let n = self.stage_channels.len();
-        if n == 0 || self.blocks_per_stage.len() != n || self.blocks_per_stage.contains(&0) {
-            return Err(Error::Config(
-                "TransFuser needs stages with at least one block each".into(),
+        if n == 0 {
+            return Err(Error::config("stage_channels", ConfigReason::Empty));
+        }
+        if self.blocks_per_stage.len() != n {
+            return Err(Error::config(
+                "blocks_per_stage",
+                ConfigReason::LengthMismatch {
+                    len: self.blocks_per_stage.len(),
+                    of: "stage_channels",
+                    of_len: n,
+                },
+            ));
+        }
+        if let Some(index) = self.blocks_per_stage.iter().position(|&b| b == 0) {
+            return Err(Error::config(
+                "blocks_per_stage",
+                ConfigReason::EntryTooSmall {
+                    index,
+                    value: 0,
+                    min: 1,
+                },
+            ));
+        }
+        if self.n_heads == 0 {
+            return Err(Error::config(
+                "n_heads",
+                ConfigReason::TooSmall {
+                    value: self.n_heads,
+                    min: 1,
+                },
             ));
         }
         for &c in &self.stage_channels {
-            if self.n_heads == 0 || !c.is_multiple_of(self.n_heads) {
-                return Err(Error::Config(format!(
-                    "{} heads do not divide {c} channels",
-                    self.n_heads
-                )));
+            if !c.is_multiple_of(self.n_heads) {
+                return Err(Error::config(
+                    "stage_channels",
+                    ConfigReason::NotMultiple {
+                        value: c,
+                        of: "n_heads",
+                        of_value: self.n_heads,
+                    },
+                ));
             }
         }
-        let check = |what: &str, res: Vec<(usize, usize)>, (ah, aw): (usize, usize)| {
+        let check = |field: &'static str, res: Vec<(usize, usize)>, (ah, aw): (usize, usize)| {
             for (s, &(h, w)) in res.iter().skip(1).enumerate() {
                 if ah == 0 || aw == 0 || h == 0 || w == 0 || h % ah != 0 || w % aw != 0 {
-                    return Err(Error::Config(format!(
-                        "{what} stage {s}: feature map {h}×{w} is not a multiple of anchors {ah}×{aw}"
-                    )));
+                    return Err(Error::config(
+                        field,
+                        ConfigReason::AnchorMismatch {
+                            stage: s,
+                            feature_map: (h, w),
+                            anchors: (ah, aw),
+                        },
+                    ));
                 }
             }
             Ok(())
         };
         check(
-            "image",
+            "image_anchors",
             self.resolutions((self.image.height, self.image.width)),
             self.image_anchors,
         )?;
-        check("positional", self.resolutions(self.pos_grid), self.pos_anchors)
+        check("pos_anchors", self.resolutions(self.pos_grid), self.pos_anchors)
     }
 }
 

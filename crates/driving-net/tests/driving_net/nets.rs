@@ -2,8 +2,8 @@
 
 use candle_core::{DType, Tensor};
 use driving_net::{
-    BackboneConfig, ConditioningConfig, ConvSpec, ImageShape, KeyValueForm, Model, NetConfig, PilotNetConfig,
-    TransFuserConfig,
+    BackboneConfig, ConditioningConfig, ConfigReason, ConvSpec, Error, ImageShape, KeyValueForm, Model,
+    NetConfig, PilotNetConfig, TransFuserConfig,
 };
 
 use crate::common::*;
@@ -240,5 +240,41 @@ fn presets_are_consistent() {
     );
     let mut bad = TransFuserConfig::cpu();
     bad.image_anchors = (3, 8);
-    assert!(bad.validate().is_err());
+    let err = bad.validate().unwrap_err();
+    assert!(
+        matches!(
+            err,
+            Error::Config {
+                field: "image_anchors",
+                reason: ConfigReason::AnchorMismatch {
+                    stage: 0,
+                    anchors: (3, 8),
+                    ..
+                }
+            }
+        ),
+        "{err:?}"
+    );
+    let mut odd = TransFuserConfig::cpu();
+    odd.n_heads = 3;
+    assert!(matches!(
+        odd.validate(),
+        Err(Error::Config {
+            field: "stage_channels",
+            reason: ConfigReason::NotMultiple {
+                of: "n_heads",
+                of_value: 3,
+                ..
+            }
+        })
+    ));
+    let mut short = TransFuserConfig::cpu();
+    short.blocks_per_stage.pop();
+    assert!(matches!(
+        short.validate(),
+        Err(Error::Config {
+            field: "blocks_per_stage",
+            reason: ConfigReason::LengthMismatch { .. }
+        })
+    ));
 }

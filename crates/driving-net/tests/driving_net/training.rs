@@ -4,8 +4,8 @@ use std::ops::ControlFlow;
 use std::path::PathBuf;
 
 use driving_net::{
-    BackboneConfig, ConditioningConfig, Event, ImageShape, InMemorySamples, Labels, LrSchedule, Model,
-    NetConfig, Readout, SampleSource, TrainConfig, Trainer, evaluate_mse,
+    BackboneConfig, ConditioningConfig, ConfigReason, Error, Event, ImageShape, InMemorySamples, Labels,
+    LrSchedule, Model, NetConfig, Readout, SampleSource, TrainConfig, Trainer, evaluate_mse,
 };
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
@@ -341,8 +341,32 @@ fn events_report_progress_and_errors_are_values() {
     assert_eq!((steps, epochs), (6, vec![0, 1]));
     assert!(report.history.iter().all(|h| h.val_mse.is_none() && !h.best));
     let empty = InMemorySamples::new(net.backbone.input());
-    assert!(t.fit(&empty, None, &mut no_events).is_err());
-    assert!(Trainer::new(&net, config(1, 0, 1e-3)).is_err());
+    assert!(matches!(
+        t.fit(&empty, None, &mut no_events),
+        Err(Error::NoBatch {
+            samples: 0,
+            batch_size: 4
+        })
+    ));
+    assert!(matches!(
+        evaluate_mse(t.model(), &empty, 8),
+        Err(Error::EmptySet { what: "evaluation" })
+    ));
+    let err = Trainer::new(&net, config(1, 0, 1e-3)).err().unwrap();
+    assert!(
+        matches!(
+            err,
+            Error::Config {
+                field: "batch_size",
+                reason: ConfigReason::TooSmall { value: 0, min: 1 }
+            }
+        ),
+        "{err:?}"
+    );
+    assert_eq!(
+        err.to_string(),
+        "invalid configuration: batch_size must be at least 1, got 0"
+    );
     assert!(data.len() == 9 && !data.is_empty());
     let mut bad = InMemorySamples::new(net.backbone.input());
     assert!(
@@ -390,5 +414,15 @@ fn only_the_trainable_variables_change_and_a_bad_prefix_is_an_error() {
     }
     assert!(head_changed, "the head did not train");
     c.trainable = Some(vec!["nope.".into()]);
-    assert!(Trainer::new(&net, c).is_err());
+    let err = Trainer::new(&net, c).err().unwrap();
+    assert!(
+        matches!(
+            &err,
+            Error::Config {
+                field: "trainable",
+                reason: ConfigReason::NoMatch { prefixes }
+            } if prefixes == &["nope."]
+        ),
+        "{err:?}"
+    );
 }
