@@ -9,7 +9,9 @@ use nalgebra::Point3;
 use spatial::{AxisConvention, Pose, Timestamp, Trajectory};
 
 use crate::scene::{FrameRecord, SceneData, build_scene, read_text};
-use crate::{A2d2Config, A2d2Error, CameraFrame, NpzCloud, SensorConfig, parse_cams_lidars, parse_npz};
+use crate::{
+    A2d2Config, A2d2Error, CameraFrame, ConfigReason, NpzCloud, SensorConfig, parse_cams_lidars, parse_npz,
+};
 
 /// The name of the sensor configuration file.
 pub const CAMS_LIDARS: &str = "cams_lidars.json";
@@ -180,10 +182,12 @@ impl A2d2Dataset {
     /// [`SceneInfo::warnings`], and a missing file is an error of [`DrivingDataset::frame`].
     pub fn open(root: &Path, config: A2d2Config) -> Result<Self, A2d2Error> {
         if config.dead_reckoning_step_us <= 0 {
-            return Err(A2d2Error::Config(format!(
-                "dead_reckoning_step_us must be positive ({})",
-                config.dead_reckoning_step_us
-            )));
+            return Err(A2d2Error::Config {
+                field: "dead_reckoning_step_us",
+                reason: ConfigReason::NotPositive {
+                    value: config.dead_reckoning_step_us,
+                },
+            });
         }
         let nested = root.join(&config.subset_dir);
         let base = if nested.is_dir() { nested } else { root.to_owned() };

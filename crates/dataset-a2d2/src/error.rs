@@ -1,5 +1,6 @@
 //! The one error type of this crate.
 
+use std::fmt;
 use std::io;
 use std::path::PathBuf;
 
@@ -114,8 +115,31 @@ pub enum A2d2Error {
     #[error(transparent)]
     Index(#[from] dataset::IndexError),
     /// A configuration value that cannot be used.
-    #[error("config: {0}")]
-    Config(String),
+    #[error("config: {field} {reason}")]
+    Config {
+        /// The setting, as its [`crate::A2d2Config`] field is named.
+        field: &'static str,
+        /// The rule it breaks, with the value it has.
+        reason: ConfigReason,
+    },
+}
+
+/// Why a setting is rejected: the rule it breaks, with the value it has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigReason {
+    /// A count of microseconds that is zero or negative.
+    NotPositive {
+        /// The value.
+        value: i64,
+    },
+}
+
+impl fmt::Display for ConfigReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NotPositive { value } => write!(f, "must be positive, got {value}"),
+        }
+    }
 }
 
 impl A2d2Error {

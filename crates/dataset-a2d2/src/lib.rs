@@ -43,7 +43,7 @@ pub use crate::dataset::{A2d2Cloud, A2d2Dataset, CAMS_LIDARS, cloud_to_vehicle, 
 pub use bus::{BusSignals, SIGNALS, STEERING_ERROR_DEG, STEERING_INIT_DEG, Tolerance, parse_bus_signals};
 pub use config::A2d2Config;
 pub use dead_reckoning::{DeadReckoning, MAX_STEPS};
-pub use error::A2d2Error;
+pub use error::{A2d2Error, ConfigReason};
 pub use npy::{NpyArray, NpyData, NpyError, parse_npy};
 pub use npz::{MAX_MEMBER_BYTES, NpzCloud, NpzKeySet, parse_npz};
 pub use sidecar::{CameraFrame, parse_camera_frame};

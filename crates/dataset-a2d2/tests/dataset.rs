@@ -9,7 +9,7 @@ use std::path::Path;
 use approx::assert_relative_eq;
 use common::*;
 use dataset::{DrivingDataset, IndexError, Instruction};
-use dataset_a2d2::{A2d2Config, A2d2Dataset, A2d2Error, parse_cams_lidars};
+use dataset_a2d2::{A2d2Config, A2d2Dataset, A2d2Error, ConfigReason, parse_cams_lidars};
 use nalgebra::Point3;
 use spatial::{AxisConvention, Pose, Timestamp};
 
@@ -308,6 +308,25 @@ fn a_bad_or_missing_configuration_fails_to_open() {
         A2d2Dataset::open(&empty.0, A2d2Config::new()),
         Err(A2d2Error::NoScenes { .. })
     ));
+    let still = A2d2Config {
+        dead_reckoning_step_us: 0,
+        ..A2d2Config::new()
+    };
+    let err = A2d2Dataset::open(&empty.0, still).expect_err("zero step");
+    assert!(
+        matches!(
+            err,
+            A2d2Error::Config {
+                field: "dead_reckoning_step_us",
+                reason: ConfigReason::NotPositive { value: 0 }
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(
+        err.to_string(),
+        "config: dead_reckoning_step_us must be positive, got 0"
+    );
     // A per-drive cams_lidars.json wins over the root one.
     let tree = standard("perdrive");
     let mut v = cams_lidars();

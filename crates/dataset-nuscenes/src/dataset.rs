@@ -9,7 +9,7 @@ use spatial::{Timestamp, Trajectory};
 
 use crate::scene::{FrameRecord, SceneData, build_scene};
 use crate::tables::NuscenesTables;
-use crate::{NuscenesConfig, NuscenesError, parse_jpeg, parse_pcd_bin};
+use crate::{ConfigReason, NuscenesConfig, NuscenesError, parse_jpeg, parse_pcd_bin};
 
 /// A nuScenes data root: `dataroot/{samples, sweeps, v1.0-<version>/*.json, can_bus/}`.
 ///
@@ -57,10 +57,12 @@ impl NuscenesDataset {
     /// error of [`DrivingDataset::frame`].
     pub fn open(root: &Path, config: NuscenesConfig) -> Result<Self, NuscenesError> {
         if config.camera_tolerance_us < 0 {
-            return Err(NuscenesError::Config(format!(
-                "camera_tolerance_us must not be negative ({})",
-                config.camera_tolerance_us
-            )));
+            return Err(NuscenesError::Config {
+                field: "camera_tolerance_us",
+                reason: ConfigReason::Negative {
+                    value: config.camera_tolerance_us,
+                },
+            });
         }
         let dir = root.join(&config.version);
         if !dir.is_dir() {

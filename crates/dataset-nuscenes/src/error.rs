@@ -1,5 +1,6 @@
 //! The one error type of this crate.
 
+use std::fmt;
 use std::io;
 use std::path::PathBuf;
 
@@ -102,8 +103,31 @@ pub enum NuscenesError {
     #[error(transparent)]
     Index(#[from] dataset::IndexError),
     /// A configuration value that cannot be used.
-    #[error("config: {0}")]
-    Config(String),
+    #[error("config: {field} {reason}")]
+    Config {
+        /// The setting, as its [`crate::NuscenesConfig`] field is named.
+        field: &'static str,
+        /// The rule it breaks, with the value it has.
+        reason: ConfigReason,
+    },
+}
+
+/// Why a setting is rejected: the rule it breaks, with the value it has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigReason {
+    /// A count of microseconds that is negative.
+    Negative {
+        /// The value.
+        value: i64,
+    },
+}
+
+impl fmt::Display for ConfigReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Negative { value } => write!(f, "must not be negative, got {value}"),
+        }
+    }
 }
 
 impl NuscenesError {

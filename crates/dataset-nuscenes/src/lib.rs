@@ -39,7 +39,7 @@ pub use can::{
     parse_vehicle_monitor,
 };
 pub use config::{CanConfig, FrameSelection, InstructionBody, NuscenesConfig};
-pub use error::NuscenesError;
+pub use error::{ConfigReason, NuscenesError};
 pub use pcd_bin::{BYTES_PER_POINT, parse_jpeg, parse_pcd_bin};
 pub use scene::CAN_BLACKLIST;
 pub use series::Tolerance;

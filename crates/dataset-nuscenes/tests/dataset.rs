@@ -13,7 +13,8 @@ use approx::assert_relative_eq;
 use common::*;
 use dataset::{DrivingDataset, IndexError, Instruction};
 use dataset_nuscenes::{
-    FrameSelection, InstructionBody, NuscenesConfig, NuscenesDataset, NuscenesError, NuscenesTables,
+    ConfigReason, FrameSelection, InstructionBody, NuscenesConfig, NuscenesDataset, NuscenesError,
+    NuscenesTables,
 };
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use spatial::Timestamp;
@@ -371,6 +372,26 @@ fn bad_tables_are_errors_naming_the_file_and_field() {
     assert!(
         matches!(&err, NuscenesError::Chain { scene, .. } if scene == "scene-0001"),
         "{err}"
+    );
+
+    let early = NuscenesConfig {
+        camera_tolerance_us: -1,
+        ..NuscenesConfig::mini()
+    };
+    let err = NuscenesDataset::open(&tree.0, early).expect_err("negative tolerance");
+    assert!(
+        matches!(
+            err,
+            NuscenesError::Config {
+                field: "camera_tolerance_us",
+                reason: ConfigReason::Negative { value: -1 }
+            }
+        ),
+        "{err}"
+    );
+    assert_eq!(
+        err.to_string(),
+        "config: camera_tolerance_us must not be negative, got -1"
     );
 
     let err = NuscenesDataset::open(&tree.0, NuscenesConfig::trainval()).expect_err("no folder");
