@@ -258,28 +258,44 @@ impl Defs<'_> {
     }
 }
 
+/// A length-prefixed field of a header, schema or channel record that runs past the record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("{field} needs {needed} bytes at byte {offset} of a {len}-byte record")]
+struct FieldOverrun {
+    /// The field (`topic`, `schema data`, `metadata key`).
+    field: &'static str,
+    /// Bytes it needs (its length prefix, or the length it declares).
+    needed: usize,
+    /// Where it starts in the record body.
+    offset: usize,
+    /// Length of the record body.
+    len: usize,
+}
+
 /// Checks that every length-prefixed string (and the schema data) of a header, schema or channel
 /// record fits in the record. The `mcap` crate's parser reserves a string's declared length
 /// before reading it, so a corrupt length must not reach it.
-fn check_string_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
+fn check_string_lengths(opcode: u8, body: &[u8]) -> Result<(), FieldOverrun> {
     let mut pos = 0usize;
-    let skip = |pos: &mut usize, n: usize, what: &str| {
+    let skip = |pos: &mut usize, n: usize, field: &'static str| {
         if body.len() - *pos < n {
-            Err(format!(
-                "{what} needs {n} bytes at byte {pos} of a {}-byte record",
-                body.len()
-            ))
+            Err(FieldOverrun {
+                field,
+                needed: n,
+                offset: *pos,
+                len: body.len(),
+            })
         } else {
             *pos += n;
             Ok(())
         }
     };
-    let prefixed = |pos: &mut usize, what: &str| -> Result<usize, String> {
-        skip(pos, 4, what)?;
+    let prefixed = |pos: &mut usize, field: &'static str| -> Result<usize, FieldOverrun> {
+        skip(pos, 4, field)?;
         let mut b = [0u8; 4];
         b.copy_from_slice(&body[*pos - 4..*pos]);
         let n = u32::from_le_bytes(b) as usize;
-        skip(pos, n, what)?;
+        skip(pos, n, field)?;
         Ok(n)
     };
     match opcode {
@@ -653,4 +669,38 @@ fn read_record(
     let mut body = vec![0u8; len as usize];
     read_exact(source, &mut r, &mut body)?;
     Ok(body)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_string_past_the_record_is_named_with_its_place() {
+        // A channel record: ids, then a topic that claims 9 bytes of the 6 left.
+        let body = [&[1, 0, 0, 0][..], &9u32.to_le_bytes(), b"/topic"].concat();
+        let err = check_string_lengths(op::CHANNEL, &body).expect_err("overrun");
+        assert_eq!(
+            err,
+            FieldOverrun {
+                field: "topic",
+                needed: 9,
+                offset: 8,
+                len: 14,
+            }
+        );
+        assert_eq!(
+            err.to_string(),
+            "topic needs 9 bytes at byte 8 of a 14-byte record"
+        );
+        assert_eq!(
+            check_string_lengths(op::HEADER, &[0, 0]),
+            Err(FieldOverrun {
+                field: "profile",
+                needed: 4,
+                offset: 0,
+                len: 2,
+            })
+        );
+    }
 }
