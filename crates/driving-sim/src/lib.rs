@@ -71,7 +71,7 @@ pub use appearance::{Palette, Rgb, Weather};
 pub use camera::CameraConfig;
 pub use closed_loop::{Policy, drive, drive_expert, evaluate};
 pub use criteria::CriteriaConfig;
-pub use error::SimError;
+pub use error::{LayoutDefect, SimError};
 pub use expert::{ExpertCommand, ExpertConfig};
 pub use lidar::LidarConfig;
 pub use objects::ObjectKind;

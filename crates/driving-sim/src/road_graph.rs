@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
-use crate::SimError;
+use crate::error::{LayoutDefect, SimError};
 use crate::polyline::{Polyline, V2, arc, connector, wrap_angle};
 use crate::town::{LayoutKind, TownSpec};
 
@@ -153,26 +153,29 @@ impl RoadGraph {
     /// # Errors
     /// [`SimError::Layout`] when no valid network was found.
     pub(crate) fn generate(spec: &TownSpec, rng: &mut ChaCha8Rng) -> Result<Self, SimError> {
-        let mut reason = String::new();
-        for _ in 0..MAX_ATTEMPTS {
+        let attempt = |rng: &mut ChaCha8Rng| {
             let (positions, drafts) = match spec.layout.kind {
                 LayoutKind::Grid => grid_drafts(spec, rng),
                 LayoutKind::Radial => radial_drafts(spec, rng),
             };
             let drafts = drop_edges(positions.len(), drafts, spec.layout.drop_edge_probability, rng);
-            match Self::build(spec, &positions, &drafts) {
-                Ok(g) => return Ok(g),
-                Err(r) => reason = r,
+            Self::build(spec, &positions, &drafts)
+        };
+        let mut last = attempt(rng);
+        for _ in 1..MAX_ATTEMPTS {
+            if last.is_ok() {
+                break;
             }
+            last = attempt(rng);
         }
-        Err(SimError::Layout {
+        last.map_err(|reason| SimError::Layout {
             town: spec.name.clone(),
             attempts: MAX_ATTEMPTS,
             reason,
         })
     }
 
-    fn build(spec: &TownSpec, positions: &[V2], drafts: &[EdgeDraft]) -> Result<Self, String> {
+    fn build(spec: &TownSpec, positions: &[V2], drafts: &[EdgeDraft]) -> Result<Self, LayoutDefect> {
         let lw = spec.road.lane_width_m;
         let w = spec.road_half_width_m();
         let mut nodes: Vec<Node> = positions
@@ -186,7 +189,7 @@ impl RoadGraph {
         let mut lines = Vec::with_capacity(drafts.len());
         for (e, d) in drafts.iter().enumerate() {
             let line = arc(positions[d.a], positions[d.b], d.sagitta_right_m, SAMPLE_STEP_M)
-                .ok_or_else(|| format!("edge {e} has coincident nodes"))?;
+                .ok_or(LayoutDefect::CoincidentNodes { edge: e })?;
             nodes[d.a].edges.push(e);
             nodes[d.b].edges.push(e);
             lines.push(line);
@@ -203,7 +206,7 @@ impl RoadGraph {
         for (n, node) in nodes.iter_mut().enumerate() {
             let deg = node.edges.len();
             if deg < 2 {
-                return Err(format!("node {n} is a dead end"));
+                return Err(LayoutDefect::DeadEnd { node: n });
             }
             let mut angles: Vec<f64> = node
                 .edges
@@ -227,10 +230,10 @@ impl RoadGraph {
             let min_gap = gaps.iter().copied().fold(f64::INFINITY, f64::min);
             if deg >= 3 {
                 if min_gap < MIN_JUNCTION_GAP_RAD {
-                    return Err(format!(
-                        "junction {n} has roads {:.0}° apart",
-                        min_gap.to_degrees()
-                    ));
+                    return Err(LayoutDefect::NarrowJunction {
+                        node: n,
+                        gap_rad: min_gap,
+                    });
                 }
                 let need = gaps
                     .iter()
@@ -245,7 +248,10 @@ impl RoadGraph {
                 node.trim_m = need + spec.road.junction_margin_m;
             } else {
                 if min_gap < MIN_BEND_GAP_RAD {
-                    return Err(format!("bend {n} turns by {:.0}°", 180.0 - min_gap.to_degrees()));
+                    return Err(LayoutDefect::SharpBend {
+                        node: n,
+                        gap_rad: min_gap,
+                    });
                 }
                 let turn = std::f64::consts::PI - min_gap;
                 node.trim_m = if turn < 3f64.to_radians() {
@@ -261,15 +267,15 @@ impl RoadGraph {
             let line = &lines[e];
             let (ta, tb) = (nodes[d.a].trim_m, nodes[d.b].trim_m);
             if line.length_m() - ta - tb < MIN_LANE_LENGTH_M {
-                return Err(format!(
-                    "edge {e} is {:.0} m long but its junctions need {:.0} m",
-                    line.length_m(),
-                    ta + tb + MIN_LANE_LENGTH_M
-                ));
+                return Err(LayoutDefect::ShortEdge {
+                    edge: e,
+                    length_m: line.length_m(),
+                    needed_m: ta + tb + MIN_LANE_LENGTH_M,
+                });
             }
             let trimmed = line
                 .slice(ta, line.length_m() - tb)
-                .ok_or_else(|| format!("edge {e} vanishes after trimming"))?;
+                .ok_or(LayoutDefect::VanishedEdge { edge: e })?;
             let fwd = trimmed.offset_right(lw / 2.0);
             let bwd = trimmed.reversed().offset_right(lw / 2.0);
             lanes.push(Lane {
@@ -333,7 +339,7 @@ impl RoadGraph {
                     let d0 = pin.direction_at(pin.length_m());
                     let d3 = pout.direction_at(0.0);
                     let path = connector(pin.end(), d0, pout.start(), d3, 1.0)
-                        .ok_or_else(|| format!("degenerate connector at node {n}"))?;
+                        .ok_or(LayoutDefect::DegenerateConnector { node: n })?;
                     let phi = wrap_angle(d3.y.atan2(d3.x) - d0.y.atan2(d0.x));
                     let turn = if !node.is_junction() {
                         Turn::Follow
@@ -641,6 +647,30 @@ mod tests {
                 "{name}: lane graph not strongly connected"
             );
         }
+    }
+
+    #[test]
+    fn a_rejected_layout_names_its_defect() {
+        let spec = TownSpec::builtin("town01").expect("builtin");
+        let line = |a, b| EdgeDraft {
+            a,
+            b,
+            sagitta_right_m: 0.0,
+        };
+        let row = [V2::new(0.0, 0.0), V2::new(100.0, 0.0), V2::new(200.0, 0.0)];
+        assert_eq!(
+            RoadGraph::build(&spec, &row, &[line(0, 1), line(1, 2)]).err(),
+            Some(LayoutDefect::DeadEnd { node: 0 })
+        );
+        assert_eq!(
+            RoadGraph::build(&spec, &[V2::zeros(), V2::zeros()], &[line(0, 1)]).err(),
+            Some(LayoutDefect::CoincidentNodes { edge: 0 })
+        );
+        let bend = LayoutDefect::SharpBend {
+            node: 3,
+            gap_rad: 30f64.to_radians(),
+        };
+        assert_eq!(bend.to_string(), "bend 3 turns by 150°");
     }
 
     #[test]
