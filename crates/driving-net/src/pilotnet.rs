@@ -136,7 +136,10 @@ impl PilotNet {
         let mut c_in = config.input.channels;
         let mut convs = Vec::with_capacity(config.convs.len());
         for (i, spec) in config.convs.iter().enumerate() {
-            convs.push(Conv2d::new(
+            // He initialisation: with PyTorch's default the image signal fades through the five
+            // unnormalised ReLU layers and training sits on the per-instruction mean for
+            // epochs.
+            convs.push(Conv2d::new_he(
                 c_in,
                 spec.channels,
                 spec.geometry(),

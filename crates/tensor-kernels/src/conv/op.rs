@@ -124,6 +124,38 @@ impl Conv2d {
     /// # Errors
     /// When the variable store refuses the shapes or the geometry is empty.
     pub fn new(c_in: usize, c_out: usize, geometry: ConvGeometry, vb: VarBuilder) -> Result<Self> {
+        let bound = 1.0 / (Self::fan_in(c_in, geometry) as f64).sqrt();
+        let init = Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        Self::with_init(c_in, c_out, geometry, (init, init), vb)
+    }
+
+    /// As [`Self::new`], initialised for a ReLU stack without normalisation (He et al. 2015):
+    /// `weight` N(0, 2/fan_in), `bias` 0, so a layer keeps its input's signal variance. The
+    /// PyTorch default of [`Self::new`] keeps 1/6 of it per ReLU layer, and its bias adds as
+    /// much variance again, so a few layers deep the output hardly depends on the image.
+    ///
+    /// # Errors
+    /// As [`Self::new`].
+    pub fn new_he(c_in: usize, c_out: usize, geometry: ConvGeometry, vb: VarBuilder) -> Result<Self> {
+        let stdev = (2.0 / Self::fan_in(c_in, geometry) as f64).sqrt();
+        let weight = Init::Randn { mean: 0.0, stdev };
+        Self::with_init(c_in, c_out, geometry, (weight, Init::Const(0.0)), vb)
+    }
+
+    fn fan_in(c_in: usize, geometry: ConvGeometry) -> usize {
+        (c_in * geometry.kernel * geometry.kernel).max(1)
+    }
+
+    fn with_init(
+        c_in: usize,
+        c_out: usize,
+        geometry: ConvGeometry,
+        (weight_init, bias_init): (Init, Init),
+        vb: VarBuilder,
+    ) -> Result<Self> {
         if geometry.kernel == 0 || geometry.stride == 0 || c_in == 0 || c_out == 0 {
             return Err(Error::EmptyLayer {
                 c_in,
@@ -131,15 +163,9 @@ impl Conv2d {
                 geometry,
             });
         }
-        let fan_in = c_in * geometry.kernel * geometry.kernel;
-        let bound = 1.0 / (fan_in as f64).sqrt();
-        let init = Init::Uniform {
-            lo: -bound,
-            up: bound,
-        };
         let k = geometry.kernel;
-        let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", init)?;
-        let bias = vb.get_with_hints(c_out, "bias", init)?;
+        let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", weight_init)?;
+        let bias = vb.get_with_hints(c_out, "bias", bias_init)?;
         Ok(Self {
             weight,
             bias,

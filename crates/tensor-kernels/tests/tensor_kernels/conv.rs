@@ -170,3 +170,40 @@ fn conv_stack_matches_the_chained_layers() {
         assert_close(&grad(&gi, v), &grad(&gb, v), 1e-5, name);
     }
 }
+
+/// He initialisation keeps a ReLU stack's signal: with weights N(0, 2/fan_in) and zero bias each
+/// layer keeps its input's mean square in expectation (exactly 1 away from the zero padding),
+/// where PyTorch's default U(±1/√fan_in) keeps 1/6 of it per layer.
+#[test]
+fn he_initialisation_keeps_the_signal_through_a_relu_stack() {
+    let g = ConvGeometry {
+        kernel: 3,
+        stride: 1,
+        padding: 1,
+    };
+    let channels = [3, 24, 36, 48, 64, 64];
+    let x = random(&[4, 24, 24, 3], 5, DType::F32);
+    let mean_square = |t: &candle_core::Tensor| {
+        let v = flat(t);
+        v.iter().map(|a| a * a).sum::<f64>() / v.len() as f64
+    };
+    let ratio = |he: bool| {
+        let (_vm, vb) = var_store(DType::F32);
+        let layers: Vec<Conv2d> = channels
+            .windows(2)
+            .enumerate()
+            .map(|(i, c)| {
+                let vb = vb.pp(format!("c{i}"));
+                if he {
+                    Conv2d::new_he(c[0], c[1], g, vb).unwrap()
+                } else {
+                    Conv2d::new(c[0], c[1], g, vb).unwrap()
+                }
+            })
+            .collect();
+        mean_square(&conv_relu_stack(&x, &layers).unwrap()) / mean_square(&x)
+    };
+    let (he, torch) = (ratio(true), ratio(false));
+    assert!((0.3..3.0).contains(&he), "He: output / input mean square {he}");
+    assert!(torch < 0.05, "PyTorch default: {torch}");
+}
