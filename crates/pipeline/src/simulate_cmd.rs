@@ -75,9 +75,9 @@ const fn is_two(n: &usize) -> bool {
     *n == 2
 }
 
-#[allow(clippy::trivially_copy_pass_by_ref, clippy::float_cmp)] // serde's signature; the exact default
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's signature
 fn is_default_fov_deg(fov_deg: &f64) -> bool {
-    *fov_deg == CameraConfig::DEFAULT_HORIZONTAL_FOV_DEG
+    fov_deg.to_bits() == CameraConfig::DEFAULT_HORIZONTAL_FOV_DEG.to_bits()
 }
 
 /// The front camera of the recorded drives and of closed loop, with `fov_deg` of horizontal

@@ -109,8 +109,9 @@ impl CustomOp3 for ConvOp {
 
 /// A convolution layer over NHWC tensors with PyTorch's parameter layout.
 ///
-/// Parameters: `weight` `(c_out, c_in, k, k)`, `bias` `(c_out,)`, both initialised
-/// U(−1/√fan_in, 1/√fan_in) as `torch.nn.Conv2d` does.
+/// Parameters: `weight` `(c_out, c_in, k, k)`, `bias` `(c_out,)`; [`Conv2d::new`] initialises
+/// both U(−1/√fan_in, 1/√fan_in) as `torch.nn.Conv2d` does, [`Conv2d::new_he`] for a ReLU
+/// stack without normalisation.
 #[derive(Debug, Clone)]
 pub struct Conv2d {
     pub(super) weight: Tensor,
