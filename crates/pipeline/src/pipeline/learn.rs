@@ -263,124 +263,167 @@ pub fn instruction_balance(counts: [usize; 4]) -> [f32; 4] {
     })
 }
 
-/// Trains `spec` on `drives` in the stage directory (from `fine_tune`'s weights when given); resumes an interrupted run of the same
-/// stage. Returns the summary and the files to keep (`model.safetensors`, `history.json`).
-///
-/// # Errors
-/// On empty sets, network failures, IO failures, or an interruption (then the checkpoint is
-/// kept and a rerun resumes).
-pub fn train(
+/// One model's samples: the training and validation sets and what was left out.
+struct SampleSets {
+    train: ByteSamples,
+    val: ByteSamples,
+    skipped: usize,
+    degenerate: usize,
+    perturbed_frames: usize,
+    view_samples: usize,
+    /// Training targets' sum and count per instruction (follow, left, right, straight).
+    sums: [f64; 4],
+    counts: [usize; 4],
+}
+
+/// A training sample before its weight is final.
+type Pending<'a> = (&'a FrameTable, usize, Labels);
+
+impl SampleSets {
+    /// The training targets' mean per instruction, rad.
+    fn instruction_means(&self) -> [Option<f64>; 4] {
+        std::array::from_fn(|j| (self.counts[j] > 0).then(|| self.sums[j] / self.counts[j] as f64))
+    }
+}
+
+/// `(k, predictor name)` of the labels that shape a model's targets: its own for SSIL, the
+/// k = 1 Ackermann twin's for SIL (which leaves out the same frames, [`shaped_by`]).
+fn shaping_labels(spec: &ModelSpec) -> (usize, String) {
+    match (spec.supervision, spec.predictor) {
+        (Supervision::Ssil, Predictor::Ackermann) => (spec.k, format!("ackermann_k{}", spec.k)),
+        (Supervision::Ssil, Predictor::Pid) => (1, "pid".to_owned()),
+        (Supervision::Sil, _) => (1, "ackermann_k1".to_owned()),
+    }
+}
+
+/// Splits one drive's frames into validation samples (pushed to `sets.val`) and pending
+/// training samples; counts what is left out.
+fn drive_samples<'a>(
+    spec: &ModelSpec,
+    settings: &TrainSettings,
+    d: &'a TrainingDrive,
+    sets: &mut SampleSets,
+    train_pending: &mut Vec<Pending<'a>>,
+) -> anyhow::Result<()> {
+    let (k, predictor) = shaping_labels(spec);
+    // Validation stretches are cut over the recorded frames; an extra view shares its
+    // recorded frame's split (and is left out when that is validation: a view of a
+    // validation frame would leak it into training, and its label is not recorded).
+    let recorded: Vec<usize> = d
+        .frames
+        .index
+        .frames
+        .iter()
+        .filter(|f| f.view.is_none())
+        .map(|f| f.index)
+        .collect();
+    let n = recorded.len();
+    let position = |index: usize| {
+        recorded
+            .binary_search(&index)
+            .unwrap_or_else(|p| p.min(n.saturating_sub(1)))
+    };
+    let lead = d.targets.lead_frames.get(&predictor).copied().unwrap_or(0);
+    let perturbed: Vec<usize> = d
+        .frames
+        .index
+        .frames
+        .iter()
+        .filter(|f| f.perturbed)
+        .map(|f| f.index)
+        .collect();
+    // SIL trains on exactly the frames its SSIL twin (k = 1) has a target for ([`paired`]).
+    let own = targets_of(spec, d)?;
+    let targets = match spec.supervision {
+        Supervision::Sil => paired(own, targets_of(&ssil_twin(spec), d).ok().as_deref()),
+        Supervision::Ssil => own,
+    };
+    for (i, target) in targets.into_iter().enumerate() {
+        let frame = d.frames.index.frames[i].index;
+        let window = shaped_by(frame, lead, k);
+        if perturbed.iter().any(|p| window.contains(p)) {
+            sets.perturbed_frames += 1;
+            continue;
+        }
+        let Some(target) = target else {
+            sets.skipped += 1;
+            continue;
+        };
+        let flagged = spec.supervision == Supervision::Ssil
+            && d.targets.degenerate.get(frame).copied().unwrap_or(false);
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "f64 → f32 on purpose: the network trains on f32 targets"
+        )]
+        let labels = Labels {
+            instruction: d.frames.index.frames[i].instruction,
+            target: target as f32,
+            weight: if flagged { settings.degenerate_weight } else { 1.0 },
+        };
+        let view = d.frames.index.frames[i].view.is_some();
+        if is_validation(position(frame), n, settings.validation_fraction) {
+            if view {
+                continue;
+            }
+            sets.val.push(&d.frames, i, labels)?;
+        } else {
+            sets.view_samples += usize::from(view);
+            sets.degenerate += usize::from(flagged);
+            let instruction = labels.instruction.min(3);
+            sets.sums[instruction] += target;
+            sets.counts[instruction] += 1;
+            train_pending.push((&d.frames, i, labels));
+        }
+    }
+    Ok(())
+}
+
+/// Every training drive's samples, with the instruction balance applied when set.
+fn gather_samples(
     spec: &ModelSpec,
     settings: &TrainSettings,
     seed: u64,
     drives: &[TrainingDrive],
-    fine_tune: Option<&FineTune>,
-    device: &Device,
-    ctx: &StageCtx,
-) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
-    let net = spec.net_config();
-    let shape = net.backbone.input();
-    let mut train_set = ByteSamples::new(shape);
+) -> anyhow::Result<SampleSets> {
+    let shape = spec.net_config().backbone.input();
+    let mut train = ByteSamples::new(shape);
     if settings.augment {
-        train_set = train_set.with_augmentation(seed);
+        train = train.with_augmentation(seed);
     }
-    let mut val_set = ByteSamples::new(shape);
-    let (mut skipped, mut degenerate, mut perturbed_frames, mut view_samples) = (0, 0, 0, 0);
-    // A SIL model leaves out the same frames as its SSIL twin (k = 1), so both learn from the
-    // same images ([`shaped_by`]).
-    let (k, predictor) = match (spec.supervision, spec.predictor) {
-        (Supervision::Ssil, Predictor::Ackermann) => (spec.k, format!("ackermann_k{}", spec.k)),
-        (Supervision::Ssil, Predictor::Pid) => (1, "pid".to_owned()),
-        (Supervision::Sil, _) => (1, "ackermann_k1".to_owned()),
+    let mut sets = SampleSets {
+        train,
+        val: ByteSamples::new(shape),
+        skipped: 0,
+        degenerate: 0,
+        perturbed_frames: 0,
+        view_samples: 0,
+        sums: [0.0; 4],
+        counts: [0; 4],
     };
-    let (mut sums, mut counts) = ([0.0f64; 4], [0usize; 4]);
     // The training samples, pushed once their weights are final.
     let mut train_pending = Vec::new();
     for d in drives {
-        // Validation stretches are cut over the recorded frames; an extra view shares its
-        // recorded frame's split (and is left out when that is validation: a view of a
-        // validation frame would leak it into training, and its label is not recorded).
-        let recorded: Vec<usize> = d
-            .frames
-            .index
-            .frames
-            .iter()
-            .filter(|f| f.view.is_none())
-            .map(|f| f.index)
-            .collect();
-        let n = recorded.len();
-        let position = |index: usize| {
-            recorded
-                .binary_search(&index)
-                .unwrap_or_else(|p| p.min(n.saturating_sub(1)))
-        };
-        let lead = d.targets.lead_frames.get(&predictor).copied().unwrap_or(0);
-        let perturbed: Vec<usize> = d
-            .frames
-            .index
-            .frames
-            .iter()
-            .filter(|f| f.perturbed)
-            .map(|f| f.index)
-            .collect();
-        // SIL trains on exactly the frames its SSIL twin (k = 1) has a target for ([`paired`]).
-        let own = targets_of(spec, d)?;
-        let targets = match spec.supervision {
-            Supervision::Sil => paired(own, targets_of(&ssil_twin(spec), d).ok().as_deref()),
-            Supervision::Ssil => own,
-        };
-        for (i, target) in targets.into_iter().enumerate() {
-            let frame = d.frames.index.frames[i].index;
-            let window = shaped_by(frame, lead, k);
-            if perturbed.iter().any(|p| window.contains(p)) {
-                perturbed_frames += 1;
-                continue;
-            }
-            let Some(target) = target else {
-                skipped += 1;
-                continue;
-            };
-            let flagged = spec.supervision == Supervision::Ssil
-                && d.targets.degenerate.get(frame).copied().unwrap_or(false);
-            #[expect(
-                clippy::cast_possible_truncation,
-                reason = "f64 → f32 on purpose: the network trains on f32 targets"
-            )]
-            let labels = Labels {
-                instruction: d.frames.index.frames[i].instruction,
-                target: target as f32,
-                weight: if flagged { settings.degenerate_weight } else { 1.0 },
-            };
-            let view = d.frames.index.frames[i].view.is_some();
-            if is_validation(position(frame), n, settings.validation_fraction) {
-                if view {
-                    continue;
-                }
-                val_set.push(&d.frames, i, labels)?;
-            } else {
-                view_samples += usize::from(view);
-                degenerate += usize::from(flagged);
-                let instruction = labels.instruction.min(3);
-                sums[instruction] += target;
-                counts[instruction] += 1;
-                train_pending.push((&d.frames, i, labels));
-            }
-        }
+        drive_samples(spec, settings, d, &mut sets, &mut train_pending)?;
     }
     if settings.balance_instructions {
         // `counts` holds each instruction's training samples (the views included).
-        let factors = instruction_balance(counts);
+        let factors = instruction_balance(sets.counts);
         for p in &mut train_pending {
             p.2.weight *= factors[p.2.instruction.min(3)];
         }
     }
     for (frames, i, labels) in train_pending {
-        train_set.push(frames, i, labels)?;
+        sets.train.push(frames, i, labels)?;
     }
-    if train_set.len() < settings.batch_size.min(2) {
-        bail!("{}: only {} training samples", spec.name(), train_set.len());
+    if sets.train.len() < settings.batch_size.min(2) {
+        bail!("{}: only {} training samples", spec.name(), sets.train.len());
     }
-    let targets: Vec<f64> = train_set.labels().iter().map(|l| f64::from(l.target)).collect();
+    Ok(sets)
+}
+
+/// The training targets' standard deviation (at least 0.05 rad): both sets are divided by it.
+fn scale_targets(sets: &mut SampleSets) -> f64 {
+    let targets: Vec<f64> = sets.train.labels().iter().map(|l| f64::from(l.target)).collect();
     let mean = targets.iter().sum::<f64>() / targets.len() as f64;
     let std = (targets.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / targets.len() as f64).sqrt();
     let scale = std.max(0.05);
@@ -389,11 +432,15 @@ pub fn train(
         reason = "f64 → f32 on purpose: the network's targets are f32"
     )]
     {
-        train_set.scale_targets(scale as f32);
-        val_set.scale_targets(scale as f32);
+        sets.train.scale_targets(scale as f32);
+        sets.val.scale_targets(scale as f32);
     }
+    scale
+}
 
-    let config = TrainConfig {
+/// The trainer's settings for a model of `settings`.
+fn train_config(settings: &TrainSettings, seed: u64, fine_tune: Option<&FineTune>) -> TrainConfig {
+    TrainConfig {
         epochs: settings.epochs,
         batch_size: settings.batch_size,
         optimizer: AdamWConfig {
@@ -411,28 +458,51 @@ pub fn train(
         eval_batch_size: 64,
         trainable: fine_tune.map(|f| f.trainable.clone()),
         ema_decay: settings.ema_decay,
-    };
-    let ckpt = ctx.dir.join("checkpoints");
-    let mut resumed_from_step = None;
-    let mut trainer = if ctx.resuming && ckpt.join("last.safetensors").is_file() {
-        let t = Trainer::resume_on(&ckpt, device)?;
-        if t.config() != &config || t.model().config() != &net {
+    }
+}
+
+/// The trainer: resumed from the stage's checkpoint when this run resumes one (then also the
+/// step it resumes from), else from `fine_tune`'s weights, else freshly initialised.
+fn start_trainer(
+    spec: &ModelSpec,
+    config: &TrainConfig,
+    fine_tune: Option<&FineTune>,
+    device: &Device,
+    ctx: &StageCtx,
+    ckpt: &Path,
+) -> anyhow::Result<(Trainer, Option<u64>)> {
+    let net = spec.net_config();
+    if ctx.resuming && ckpt.join("last.safetensors").is_file() {
+        let t = Trainer::resume_on(ckpt, device)?;
+        if t.config() != config || t.model().config() != &net {
             bail!("{}: checkpoint of another configuration", ckpt.display());
         }
-        resumed_from_step = Some(t.global_step());
-        t
-    } else if let Some(f) = fine_tune {
+        let step = t.global_step();
+        return Ok((t, Some(step)));
+    }
+    let trainer = if let Some(f) = fine_tune {
         let model =
             Model::load_on(&f.init, device).with_context(|| format!("{}: cannot load", f.init.display()))?;
         if model.config() != &net {
             bail!("{}: a different network than {}", f.init.display(), spec.name());
         }
-        Trainer::from_model(model, config.clone())?.with_checkpoint_dir(&ckpt)
+        Trainer::from_model(model, config.clone())?
     } else {
-        Trainer::new_on(&net, config.clone(), device)?.with_checkpoint_dir(&ckpt)
+        Trainer::new_on(&net, config.clone(), device)?
     };
-    let steps_per_epoch = train_set.len().div_ceil(settings.batch_size);
-    let total = steps_per_epoch * settings.epochs;
+    Ok((trainer.with_checkpoint_dir(ckpt), None))
+}
+
+/// Runs the training with a progress bar, stopping gracefully on Ctrl-C (or the test hook's
+/// step budget). Returns the report and every step's wall time, ms.
+fn fit_with_progress(
+    spec: &ModelSpec,
+    trainer: &mut Trainer,
+    sets: &SampleSets,
+    total: usize,
+    resumed_from_step: Option<u64>,
+    ckpt: &Path,
+) -> anyhow::Result<(driving_net::TrainReport, Vec<f64>)> {
     let bar = progress_bar(total, "steps", format!("train {}", spec.name()));
     bar.set_position(resumed_from_step.unwrap_or(0).min(total as u64));
     let mut step_ms = Vec::new();
@@ -460,9 +530,9 @@ pub fn train(
             ControlFlow::Continue(())
         }
     };
-    let val = (!val_set.is_empty()).then_some(&val_set as &dyn driving_net::SampleSource);
+    let val = (!sets.val.is_empty()).then_some(&sets.val as &dyn driving_net::SampleSource);
     TRAINING.fetch_add(1, Ordering::SeqCst);
-    let report = trainer.fit(&train_set, val, &mut on_event);
+    let report = trainer.fit(&sets.train, val, &mut on_event);
     TRAINING.fetch_sub(1, Ordering::SeqCst);
     let report = report?;
     bar.finish_and_clear();
@@ -473,7 +543,33 @@ pub fn train(
             ckpt.display()
         );
     }
-    let kept = if val.is_some() && ckpt.join("best.safetensors").is_file() {
+    step_ms.sort_by(f64::total_cmp);
+    Ok((report, step_ms))
+}
+
+/// Trains `spec` on `drives` in the stage directory (from `fine_tune`'s weights when given); resumes an interrupted run of the same
+/// stage. Returns the summary and the files to keep (`model.safetensors`, `history.json`, `policy.json`).
+///
+/// # Errors
+/// On empty sets, network failures, IO failures, or an interruption (then the checkpoint is
+/// kept and a rerun resumes).
+pub fn train(
+    spec: &ModelSpec,
+    settings: &TrainSettings,
+    seed: u64,
+    drives: &[TrainingDrive],
+    fine_tune: Option<&FineTune>,
+    device: &Device,
+    ctx: &StageCtx,
+) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
+    let mut sets = gather_samples(spec, settings, seed, drives)?;
+    let scale = scale_targets(&mut sets);
+    let config = train_config(settings, seed, fine_tune);
+    let ckpt = ctx.dir.join("checkpoints");
+    let (mut trainer, resumed_from_step) = start_trainer(spec, &config, fine_tune, device, ctx, &ckpt)?;
+    let total = sets.train.len().div_ceil(settings.batch_size) * settings.epochs;
+    let (report, step_ms) = fit_with_progress(spec, &mut trainer, &sets, total, resumed_from_step, &ckpt)?;
+    let kept = if !sets.val.is_empty() && ckpt.join("best.safetensors").is_file() {
         ckpt.join("best.safetensors")
     } else {
         ckpt.join("model.safetensors")
@@ -495,18 +591,15 @@ pub fn train(
         })?
         .as_bytes(),
     )?;
-    step_ms.sort_by(f64::total_cmp);
     Ok((
         TrainSummary {
-            train_samples: train_set.len(),
-            val_samples: val_set.len(),
-            skipped_frames: skipped,
-            perturbed_frames,
-            instruction_mean_rad: std::array::from_fn(|j| {
-                (counts[j] > 0).then(|| sums[j] / counts[j] as f64)
-            }),
-            degenerate_samples: degenerate,
-            view_samples,
+            train_samples: sets.train.len(),
+            val_samples: sets.val.len(),
+            skipped_frames: sets.skipped,
+            perturbed_frames: sets.perturbed_frames,
+            instruction_mean_rad: sets.instruction_means(),
+            degenerate_samples: sets.degenerate,
+            view_samples: sets.view_samples,
             target_scale_rad: scale,
             best_epoch: report.best.map(|b| b.0),
             val_mse_rad2: report.best.map(|b| b.1 * scale * scale),
