@@ -76,6 +76,13 @@ pub struct OdometryConfig {
     pub residual: Residual,
     /// Motion compensation.
     pub deskew: DeskewMode,
+    /// Deskew passes per deskewed sweep (count, ≥ 1; point-to-point and point-to-plane residuals).
+    /// The first deskews with the previous step's motion (constant velocity, KISS-ICP: 1 pass);
+    /// each further pass deskews the raw sweep again with the motion just registered for this
+    /// step and refines the pose with the narrow kernel. 2 in the default preset: between 2 Hz
+    /// keyframes the velocity changes over the 0.5 s step, and the sweep sheared by the old
+    /// yaw rate registers with a wrong yaw.
+    pub deskew_passes: usize,
 }
 
 impl Default for OdometryConfig {
@@ -106,6 +113,7 @@ impl OdometryConfig {
             convergence: 1e-4,
             residual: Residual::PointToPoint,
             deskew: DeskewMode::Auto { sweep_period_s: 0.1 },
+            deskew_passes: 1,
         }
     }
 
@@ -122,6 +130,7 @@ impl OdometryConfig {
             point_weight: 0.3,
             coarse_stage: true,
             forward_search_m: 6.0,
+            deskew_passes: 2,
             ..Self::kiss_icp()
         }
     }
@@ -199,6 +208,9 @@ impl OdometryConfig {
         if self.kernel_floor_m.is_nan() || self.kernel_floor_m <= 0.0 {
             // Infinity is accepted: it disables annealing.
             return out_of_range("kernel_floor_m", self.kernel_floor_m, "(0, ∞]");
+        }
+        if self.deskew_passes == 0 {
+            return too_small("deskew_passes", self.deskew_passes, 1);
         }
         if self.max_iterations == 0 {
             return too_small("max_iterations", self.max_iterations, 1);

@@ -5,11 +5,11 @@ use spatial::{Pose, Timestamp};
 
 use crate::adaptive_threshold::AdaptiveThreshold;
 use crate::config::{DeskewMode, OdometryConfig, Residual};
-use crate::deskew::{azimuth_times, deskew};
+use crate::deskew::{azimuth_times, deskew, sweep_motion};
 use crate::error::OdometryError;
 use crate::loam;
 use crate::preprocess::{crop, voxel_downsample};
-use crate::registration::{Degeneracy, RegistrationParams, register};
+use crate::registration::{Degeneracy, Registration, RegistrationParams, register};
 use crate::{Point, VoxelMap};
 
 /// Something the caller must know about one frame; the pose is still returned.
@@ -54,7 +54,22 @@ pub struct Odometry {
     last_pose: Pose,
     last_delta: Pose,
     last_timestamp: Option<Timestamp>,
+    /// Seconds between the last two sweeps, where both had a timestamp.
+    last_interval_s: Option<f64>,
     frames: usize,
+}
+
+/// Iteration cap of a re-deskew pass's registration.
+const REFINE_MAX_ITERATIONS: usize = 30;
+
+/// The time a sweep spans, from its points' times (seconds).
+fn sweep_span_s(times: &[f64]) -> f64 {
+    let (lo, hi) = times
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &t| {
+            (lo.min(t), hi.max(t))
+        });
+    if hi >= lo { hi - lo } else { 0.0 }
 }
 
 impl Odometry {
@@ -79,6 +94,7 @@ impl Odometry {
             last_pose: Pose::identity(),
             last_delta: Pose::identity(),
             last_timestamp: None,
+            last_interval_s: None,
             frames: 0,
         })
     }
@@ -227,34 +243,38 @@ impl Odometry {
             (Some(a), Some(b)) if b > a => Some((b - a) as f64 * 1e-9),
             _ => None,
         };
-        let points = match self.config.deskew {
-            DeskewMode::Off => points,
-            _ if self.frames < 2 => points,
+        // Per-point times and the interval they are scaled by, where the sweep is deskewed.
+        // The first two sweeps are left as they are: the first has no motion to deskew with,
+        // and the second, deskewed with its own, no longer matched the first one's distortion in
+        // the map (its per-step yaw error went from 0.19° to 0.30° on 2 Hz keyframes).
+        let timing: Option<(Vec<f64>, f64)> = match self.config.deskew {
+            DeskewMode::Off => None,
+            _ if self.frames < 2 => None,
             // Neither per-point times nor a scan time: the times within the sweep (from the
             // azimuth) and the time since the last sweep (one sweep period) would both be
             // guesses, and the second is wrong by the stride for keyframes (2 Hz nuScenes
             // keyframes exported to PCD): a whole 0.5 s step was smeared over one sweep.
             // KISS-ICP deskews only scans with times, too.
-            DeskewMode::Auto { .. } if interval_s.is_none() && scan.time_offset_s().is_none() => points,
+            DeskewMode::Auto { .. } if interval_s.is_none() && scan.time_offset_s().is_none() => None,
             DeskewMode::Auto { sweep_period_s } => {
                 let times: Vec<f64> = match scan.time_offset_s() {
                     Some(t) => t.iter().map(|&v| f64::from(v)).collect(),
                     None => azimuth_times(&points, scan.axes(), sweep_period_s),
                 };
-                deskew(
-                    &points,
-                    &times,
-                    &self.last_delta,
-                    interval_s.unwrap_or(sweep_period_s),
-                )
+                Some((times, interval_s.unwrap_or(sweep_period_s)))
             }
         };
+        let raw = points;
+        let deskewed = timing
+            .as_ref()
+            .map(|(times, interval)| deskew(&raw, times, &self.last_delta, *interval));
+        let points: &[Point] = deskewed.as_deref().unwrap_or(&raw);
         if self.config.residual == Residual::LoamFeatures {
-            return self.register_loam(&points, scan);
+            return self.register_loam(points, scan);
         }
         let cfg = &self.config;
-        let frame = crop(&points, cfg.min_range_m, cfg.max_range_m);
-        let map_points = voxel_downsample(&frame, cfg.map_downsample_factor * cfg.voxel_size_m);
+        let frame = crop(points, cfg.min_range_m, cfg.max_range_m);
+        let mut map_points = voxel_downsample(&frame, cfg.map_downsample_factor * cfg.voxel_size_m);
         let source = voxel_downsample(&map_points, cfg.source_downsample_factor * cfg.voxel_size_m);
         let sigma = self.threshold.sigma_m();
         let mut guess = self.last_pose * self.last_delta;
@@ -306,6 +326,9 @@ impl Odometry {
             } else {
                 (guess, sigma)
             };
+            // Where a re-deskew pass follows, this pass only has to give the motion to deskew
+            // with: a 10× looser tolerance halved the iterations at no measured cost in accuracy.
+            let redeskew = timing.is_some() && cfg.deskew_passes > 1;
             let reg = register(
                 &source,
                 &self.map,
@@ -317,9 +340,66 @@ impl Odometry {
                     point_weight: cfg.point_weight,
                     residual: cfg.residual,
                     max_iterations: cfg.max_iterations,
-                    convergence: cfg.convergence,
+                    convergence: if redeskew {
+                        10.0 * cfg.convergence
+                    } else {
+                        cfg.convergence
+                    },
                 },
             );
+            // Deskewing with the previous step's velocity is off by however much the velocity
+            // changed since: over a 0.5 s keyframe step that is most of the per-step yaw error
+            // (a sweep sheared by a wrong yaw rate registers with a wrong yaw). Each further pass
+            // deskews the raw sweep again with this step's own registered motion (at 10 Hz the
+            // step is the sweep) and refines the pose from there with the narrow kernel.
+            let mut reg = reg;
+            if let Some((times, interval)) = &timing {
+                for _ in 1..cfg.deskew_passes {
+                    if reg.correspondences < 6 {
+                        break;
+                    }
+                    let step = sweep_motion(
+                        &(self.last_pose.inverse() * reg.map_from_sensor),
+                        *interval,
+                        &self.last_delta,
+                        self.last_interval_s.unwrap_or(*interval),
+                        sweep_span_s(times),
+                    );
+                    let again = crop(
+                        &deskew(&raw, times, &step, *interval),
+                        cfg.min_range_m,
+                        cfg.max_range_m,
+                    );
+                    let again_map = voxel_downsample(&again, cfg.map_downsample_factor * cfg.voxel_size_m);
+                    let again_source =
+                        voxel_downsample(&again_map, cfg.source_downsample_factor * cfg.voxel_size_m);
+                    let refined = register(
+                        &again_source,
+                        &self.map,
+                        &reg.map_from_sensor,
+                        &RegistrationParams {
+                            max_correspondence_m: 3.0 * sigma,
+                            kernel_scale: cfg.kernel_floor_m.min(sigma),
+                            kernel_floor: cfg.kernel_floor_m,
+                            point_weight: cfg.point_weight,
+                            residual: cfg.residual,
+                            // It starts in the basin (4–6 iterations on a simulated drive);
+                            // the odd sweep that cycles between correspondence sets stops here.
+                            max_iterations: cfg.max_iterations.min(REFINE_MAX_ITERATIONS),
+                            convergence: cfg.convergence,
+                        },
+                    );
+                    if refined.correspondences < 6 {
+                        break;
+                    }
+                    reg = Registration {
+                        iterations: reg.iterations + refined.iterations,
+                        ..refined
+                    };
+                    map_points = again_map;
+                    result.source_points = again_source.len();
+                }
+            }
             if reg.correspondences < 6 {
                 result.warning = Some(FrameWarning::TooFewCorrespondences);
             }
@@ -350,6 +430,7 @@ impl Odometry {
         self.last_delta = self.last_pose.inverse() * pose;
         self.last_pose = pose;
         self.last_timestamp = scan.timestamp().or(self.last_timestamp);
+        self.last_interval_s = interval_s;
         self.frames += 1;
         result
     }

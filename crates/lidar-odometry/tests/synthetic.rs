@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{Shape, error, scan, single_wall, street, tunnel};
+use common::{Shape, distorted_scan, error, scan, single_wall, street, tunnel};
 use lidar_odometry::preprocess::voxel_downsample;
 use lidar_odometry::registration::register;
 use lidar_odometry::{
@@ -283,6 +283,14 @@ fn each_bad_setting_is_named_with_its_value() {
     );
     check(
         OdometryConfig {
+            deskew_passes: 0,
+            ..base()
+        },
+        "deskew_passes",
+        ConfigReason::TooSmall { value: 0, min: 1 },
+    );
+    check(
+        OdometryConfig {
             max_iterations: 0,
             ..base()
         },
@@ -378,5 +386,70 @@ fn keyframes_without_times_are_not_deskewed_with_a_guessed_interval() {
     assert!(
         worst(&as_if_10hz) > 0.2,
         "per-step yaw errors {as_if_10hz:.3?} deg"
+    );
+}
+
+/// A planar drive at 8 m/s whose yaw rate grows at a constant rate (entering a bend), sampled
+/// at `t` seconds: the sensor pose in the world of the street (heading and position integrated
+/// by the midpoint rule at 1 ms, the same numbers for the scans and the truth).
+fn entering_a_bend(t: f64) -> Pose {
+    let (speed, rate0, accel) = (8.0_f64, -0.05_f64, 0.12_f64); // m/s, rad/s, rad/s²
+    let heading = |s: f64| rate0 * s + 0.5 * accel * s * s;
+    let n = (t.abs() / 1e-3).ceil().max(1.0);
+    let dt = t / n;
+    let (mut x, mut y) = (-30.0, 0.3);
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "a small positive count"
+    )]
+    for i in 0..n as usize {
+        let h = heading((i as f64 + 0.5) * dt);
+        x += speed * h.cos() * dt;
+        y += speed * h.sin() * dt;
+    }
+    Pose::from_parts(
+        Translation3::new(x, y, 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading(t)),
+    )
+}
+
+/// The RMS per-step yaw error (degrees) of 2 Hz keyframes of [`entering_a_bend`]: motion-distorted
+/// 0.1 s sweeps with per-point times, stamped 0.5 s apart. From the third sweep on: the first two
+/// are never deskewed (no motion is known for them), the same under either setting.
+fn keyframe_yaw_rmse_deg(cfg: OdometryConfig) -> f64 {
+    let world = street();
+    let mut odom = Odometry::new(cfg).unwrap();
+    let (mut last, mut sq, mut n) = (None::<(Pose, Pose)>, 0.0, 0.0);
+    for k in 0..9 {
+        let t_end = 0.5 * f64::from(k);
+        let sweep = distorted_scan(&world, &|tau| entering_a_bend(t_end + tau), 0.1, 32, 1024)
+            .with_timestamp(Some(spatial::Timestamp::try_from_secs_f64(10.0 + t_end).unwrap()));
+        let est = odom.register(&sweep).first_from_sensor;
+        let truth = entering_a_bend(t_end);
+        if let Some((e0, g0)) = last.filter(|_| k >= 2) {
+            let yaw = |p: Pose| p.rotation.euler_angles().2;
+            let err = yaw(e0.inverse() * est) - yaw(g0.inverse() * truth);
+            sq += err.to_degrees().powi(2);
+            n += 1.0;
+        }
+        last = Some((est, truth));
+    }
+    (sq / n).sqrt()
+}
+
+#[test]
+fn keyframes_are_deskewed_with_their_own_motion() {
+    // 2 Hz keyframes entering a bend: the yaw rate grows by 0.06 rad/s per step, so the
+    // previous step's motion deskews each sweep with the wrong yaw rate (measured: 0.032° per
+    // step with the step's own motion, 0.10° with the previous step's).
+    let constant_velocity = keyframe_yaw_rmse_deg(OdometryConfig {
+        deskew_passes: 1,
+        ..OdometryConfig::default()
+    });
+    let refined = keyframe_yaw_rmse_deg(OdometryConfig::default());
+    assert!(
+        refined < 0.4 * constant_velocity && refined < 0.05,
+        "per-step yaw RMSE {refined:.4} deg with the step's own motion, {constant_velocity:.4} deg with the previous step's"
     );
 }

@@ -100,6 +100,7 @@ pub struct ConfigFile {
     convergence: Option<f64>,
     coarse_stage: Option<bool>,
     forward_search_m: Option<f64>,
+    deskew_passes: Option<usize>,
     /// `"off"` or `"auto"`.
     deskew: Option<String>,
     sweep_period_s: Option<f64>,
@@ -156,7 +157,8 @@ pub fn resolve_config(
         kernel_floor_m,
         point_weight,
         coarse_stage,
-        forward_search_m
+        forward_search_m,
+        deskew_passes
     );
     let period = parsed.sweep_period_s.or(dataset_sweep_period_s).unwrap_or(0.1);
     match parsed.deskew.as_deref() {

@@ -180,6 +180,48 @@ pub fn scan(world: &[Shape], world_from_sensor: &Pose, beams: usize, columns: us
         .expect("finite")
 }
 
+/// [`scan`] with motion distortion: column `c` of `columns` is fired `τ = ((c + 1) / columns − 1) ·
+/// sweep_s` seconds from the end of the sweep, from `world_from_sensor_at(τ)`, and its points are
+/// in the sensor frame of that instant (as a spinning LiDAR measures them), with that time offset.
+pub fn distorted_scan(
+    world: &[Shape],
+    world_from_sensor_at: &dyn Fn(f64) -> Pose,
+    sweep_s: f64,
+    beams: usize,
+    columns: usize,
+) -> LidarScan {
+    let mut pts = Vec::with_capacity(beams * columns);
+    let mut times = Vec::with_capacity(beams * columns);
+    for c in 0..columns {
+        let tau = ((c + 1) as f64 / columns as f64 - 1.0) * sweep_s;
+        let pose = world_from_sensor_at(tau);
+        let o = pose.translation.vector;
+        for b in 0..beams {
+            let elev = (-24.8 + 26.8 * b as f64 / (beams - 1) as f64).to_radians();
+            let az = std::f64::consts::TAU * c as f64 / columns as f64;
+            let d = pose.rotation * Vector3::new(elev.cos() * az.cos(), elev.cos() * az.sin(), elev.sin());
+            let t = world
+                .iter()
+                .filter_map(|s| hit(s, &o, &d))
+                .fold(f64::INFINITY, f64::min);
+            if t.is_finite() && t < 80.0 {
+                let local = pose.inverse_transform_point(&Point3::from(o + d * t));
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    reason = "f64 → f32 on purpose: the scan's points and times are f32"
+                )]
+                {
+                    pts.push([local.x as f32, local.y as f32, local.z as f32]);
+                    times.push(tau as f32);
+                }
+            }
+        }
+    }
+    LidarScan::new(None, pts, AxisConvention::Iso8855)
+        .and_then(|s| s.with_time_offset_s(times))
+        .expect("finite")
+}
+
 /// Translation (m) and rotation (deg) of `a⁻¹ b`.
 pub fn error(a: &Pose, b: &Pose) -> (f64, f64) {
     let e = a.inverse() * b;
