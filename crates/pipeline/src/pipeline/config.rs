@@ -248,6 +248,11 @@ pub struct ModelSpec {
     /// `-t<seed>`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// This model's passes over the training set (default `train.epochs`): a backbone that
+    /// learns more slowly can train longer than the others of the same run. The name gets
+    /// `-e<epochs>`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
 }
 
 fn one() -> usize {
@@ -269,6 +274,7 @@ impl ModelSpec {
             k: 1,
             predictor: Predictor::Ackermann,
             seed: None,
+            epochs: None,
         }
     }
 
@@ -289,6 +295,10 @@ impl ModelSpec {
             (Supervision::Sil, _) => format!("{b}-{c}-sil"),
             (Supervision::Ssil, Predictor::Ackermann) => format!("{b}-{c}-ssil-k{}", self.k),
             (Supervision::Ssil, Predictor::Pid) => format!("{b}-{c}-ssil-pid"),
+        };
+        let name = match self.epochs {
+            Some(epochs) => format!("{name}-e{epochs}"),
+            None => name,
         };
         match self.seed {
             Some(seed) => format!("{name}-t{seed}"),
@@ -641,6 +651,9 @@ impl PipelineConfig {
             if m.k == 0 {
                 bail!("models: {} has k = 0", m.name());
             }
+            if m.epochs == Some(0) {
+                bail!("models: {} has epochs = 0", m.name());
+            }
             if !names.insert(m.name()) {
                 bail!("models: {} is listed twice", m.name());
             }
@@ -792,6 +805,24 @@ mod tests {
         );
         assert_eq!(c.models.len(), 1, "arrays are replaced whole");
         assert_eq!(c.models[0].name(), "transfuser-self-attention-ssil-k2");
+    }
+
+    #[test]
+    fn a_models_own_epochs_name_it_and_zero_is_refused() {
+        let f = write(
+            "[feature_learning]\nenabled = false\n[[models]]\nbackbone = \"transfuser\"\nconditioning = \"caca\"\nsupervision = \"sil\"\nepochs = 8\nseed = 2\n",
+        );
+        let c = PipelineConfig::load("smoke", Some(&f.0)).expect("load");
+        assert_eq!(c.models[0].epochs, Some(8));
+        assert_eq!(c.models[0].name(), "transfuser-caca-sil-e8-t2");
+        let smoke = PipelineConfig::preset("smoke").expect("smoke");
+        let model = serde_json::to_string(&smoke.models[0]).expect("json");
+        assert!(!model.contains("epochs"), "{model}");
+        let zero = write(
+            "[feature_learning]\nenabled = false\n[[models]]\nbackbone = \"pilotnet\"\nconditioning = \"caca\"\nsupervision = \"sil\"\nepochs = 0\n",
+        );
+        let e = PipelineConfig::load("smoke", Some(&zero.0)).expect_err("zero epochs");
+        assert!(format!("{e:#}").contains("epochs = 0"), "{e:#}");
     }
 
     #[test]

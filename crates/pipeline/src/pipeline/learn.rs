@@ -438,10 +438,15 @@ fn scale_targets(sets: &mut SampleSets) -> f64 {
     scale
 }
 
-/// The trainer's settings for a model of `settings`.
-fn train_config(settings: &TrainSettings, seed: u64, fine_tune: Option<&FineTune>) -> TrainConfig {
+/// The trainer's settings for `spec` under `settings` (its own `epochs` where it has them).
+fn train_config(
+    spec: &ModelSpec,
+    settings: &TrainSettings,
+    seed: u64,
+    fine_tune: Option<&FineTune>,
+) -> TrainConfig {
     TrainConfig {
-        epochs: settings.epochs,
+        epochs: spec.epochs.unwrap_or(settings.epochs),
         batch_size: settings.batch_size,
         optimizer: AdamWConfig {
             lr: settings.lr,
@@ -564,10 +569,10 @@ pub fn train(
 ) -> anyhow::Result<(TrainSummary, Vec<PathBuf>)> {
     let mut sets = gather_samples(spec, settings, seed, drives)?;
     let scale = scale_targets(&mut sets);
-    let config = train_config(settings, seed, fine_tune);
+    let config = train_config(spec, settings, seed, fine_tune);
     let ckpt = ctx.dir.join("checkpoints");
     let (mut trainer, resumed_from_step) = start_trainer(spec, &config, fine_tune, device, ctx, &ckpt)?;
-    let total = sets.train.len().div_ceil(settings.batch_size) * settings.epochs;
+    let total = sets.train.len().div_ceil(settings.batch_size) * config.epochs;
     let (report, step_ms) = fit_with_progress(spec, &mut trainer, &sets, total, resumed_from_step, &ckpt)?;
     let kept = if !sets.val.is_empty() && ckpt.join("best.safetensors").is_file() {
         ckpt.join("best.safetensors")
