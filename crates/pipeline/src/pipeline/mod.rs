@@ -750,7 +750,14 @@ fn feature_learning(
     let ssil = ModelSpec::new(f.backbone, Conditioning::Caca, Supervision::Ssil);
     let (_, features_file, features_hash) = trained
         .iter()
-        .find(|(s, _, _)| *s == ssil)
+        // The first such model, whatever its own training seed or epochs (as `validate` accepts).
+        .find(|(s, _, _)| {
+            ModelSpec {
+                seed: None,
+                epochs: None,
+                ..*s
+            } == ssil
+        })
         .with_context(|| format!("feature_learning: {} was not trained", ssil.name()))?;
     // A different episode seed: not a replay of a training drive.
     let seed = cfg.seed + 1000;
